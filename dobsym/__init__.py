@@ -1,0 +1,27 @@
+"""dobsym: disturbance-observer-based control, from an uncertain plant to deployable C.
+
+Implements the methods of "Novel Strategies to design Controllers and State-Predictors based on
+Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order ESOs
+(Lemma 3.4.1), the DOBP (Thm 5.2.1) and the stability certificate (Thm 4.2.1).
+"""
+
+from . import examples
+from .dobc import DOBC, dobc, rejection_gain
+from .errors import DesignError, DobsymError, ModelError, SolverError
+from .model import DisturbedModel, Linearization, linearize
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DOBC",
+    "DesignError",
+    "DisturbedModel",
+    "DobsymError",
+    "Linearization",
+    "ModelError",
+    "SolverError",
+    "dobc",
+    "examples",
+    "linearize",
+    "rejection_gain",
+]

@@ -1,0 +1,137 @@
+"""The one matrix-checking helper of dobsym (house style: name the matrix and both shapes)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Literal
+
+import numpy as np
+
+from .errors import ModelError
+
+__all__ = ["as_matrix", "as_vector", "check_choice", "check_positive", "check_nonneg_int"]
+
+
+def as_matrix(
+    name: str,
+    value: object,
+    *,
+    rows: int | None = None,
+    cols: int | None = None,
+    rows_label: str = "",
+    cols_label: str = "",
+    vector: Literal["column", "row"] = "column",
+    error: type[Exception] = ModelError,
+) -> np.ndarray:
+    """Return ``value`` as a finite real 2-D float array, or raise ``error`` naming it.
+
+    A scalar becomes 1 x 1.  A 1-D vector is accepted where its orientation is unambiguous:
+    with ``vector="column"`` a vector whose length matches ``rows`` becomes a column (and, when
+    ``rows == 1``, any vector becomes a row); with ``vector="row"`` the roles are swapped.
+    """
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # pragma: no cover - numpy raises many things on ragged input
+        raise error(f"{name} must be a real matrix; could not convert it ({exc})") from exc
+    if arr.dtype == object:
+        raise error(f"{name} must be a real matrix of numbers; got an object array (ragged?)")
+    if np.iscomplexobj(arr):
+        if np.any(np.imag(arr) != 0):
+            raise error(f"{name} must be real; got complex entries")
+        arr = np.real(arr)
+    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        raise error(f"{name} must be a real matrix of numbers; got dtype {arr.dtype}")
+    arr = arr.astype(float)
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    elif arr.ndim == 1:
+        k = arr.shape[0]
+        if vector == "column":
+            if rows is not None and k == rows:
+                arr = arr.reshape(k, 1)
+            elif rows == 1:
+                arr = arr.reshape(1, k)
+            elif rows is None:
+                arr = arr.reshape(k, 1)
+            else:
+                raise error(
+                    f"{name} must have {rows} rows{_lbl(rows_label)}; got a 1-D vector of "
+                    f"length {k}"
+                )
+        else:
+            if cols is not None and k == cols:
+                arr = arr.reshape(1, k)
+            elif cols == 1:
+                arr = arr.reshape(k, 1)
+            elif cols is None:
+                arr = arr.reshape(1, k)
+            else:
+                raise error(
+                    f"{name} must have {cols} columns{_lbl(cols_label)}; got a 1-D vector of "
+                    f"length {k}"
+                )
+    elif arr.ndim != 2:
+        raise error(f"{name} must be 2-D; got an array of shape {arr.shape}")
+    if rows is not None and arr.shape[0] != rows:
+        raise error(f"{name} must have {rows} rows{_lbl(rows_label)}; got shape {arr.shape}")
+    if cols is not None and arr.shape[1] != cols:
+        raise error(f"{name} must have {cols} columns{_lbl(cols_label)}; got shape {arr.shape}")
+    if arr.size and not np.all(np.isfinite(arr)):
+        raise error(f"{name} must be finite; got NaN or Inf entries (shape {arr.shape})")
+    return arr
+
+
+def as_vector(
+    name: str, value: object, *, size: int | None = None, error: type[Exception] = ModelError
+) -> np.ndarray:
+    """Return ``value`` as a finite real 1-D float array of length ``size``."""
+    arr = np.asarray(value, dtype=float) if not isinstance(value, np.ndarray) else value
+    try:
+        arr = np.asarray(arr, dtype=float).reshape(-1) if np.ndim(arr) <= 1 else arr
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be a real vector ({exc})") from exc
+    if arr.ndim == 2 and 1 in arr.shape:
+        arr = arr.reshape(-1)
+    if arr.ndim != 1:
+        raise error(f"{name} must be a vector; got shape {np.shape(value)}")
+    if size is not None and arr.shape[0] != size:
+        raise error(f"{name} must have {size} entries; got shape {np.shape(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise error(f"{name} must be finite; got NaN or Inf entries")
+    return arr.astype(float)
+
+
+def check_choice(name: str, value: object, choices: Iterable[str]) -> str:
+    """Exact membership check for a closed option set, listing the choices on failure."""
+    choices = tuple(choices)
+    if not isinstance(value, str) or value not in choices:
+        listed = ", ".join(repr(c) for c in choices)
+        raise ValueError(f"{name} must be one of {listed}; got {value!r}")
+    return value
+
+
+def check_positive(
+    name: str, value: object, *, error: type[Exception] = ValueError, allow_zero: bool = False
+) -> float:
+    """Return ``value`` as a float that is finite and > 0 (or >= 0 with ``allow_zero``)."""
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be a real number; got {value!r}") from exc
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        rel = ">= 0" if allow_zero else "> 0"
+        raise error(f"{name} must be finite and {rel}; got {value!r}")
+    return v
+
+
+def check_nonneg_int(name: str, value: object, *, error: type[Exception] = ValueError) -> int:
+    """Return ``value`` as an int >= 0 (bools and non-integral floats are refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise error(f"{name} must be a non-negative integer; got {value!r}")
+    if value < 0:
+        raise error(f"{name} must be a non-negative integer; got {value!r}")
+    return int(value)
+
+
+def _lbl(label: str) -> str:
+    return f" ({label})" if label else ""

@@ -1,0 +1,141 @@
+"""The ``dobsym`` command.
+
+Subcommands
+-----------
+``dobsym demo``
+    Design the MAGLEV DOBC of Sec. 3.5 and print its gains beside the thesis' values.
+``dobsym reproduce NAME [--out DIR]``
+    Reproduce a thesis study (figures, tables) into an output folder; ``all`` runs every study
+    that is available. Each study lives in its example module as ``reproduce(out_dir, progress)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "REPRODUCERS"]
+
+#: name -> "module:function" of a study's ``reproduce(out_dir: Path, progress) -> str`` (the
+#: function writes its outputs into ``out_dir`` and returns the text table it printed).
+REPRODUCERS: dict[str, str] = {
+    "maglev": "dobsym.examples.maglev:reproduce",
+    "glucose": "dobsym.examples.glucose:reproduce",
+    "stability": "dobsym.examples.coupled_scalar:reproduce",
+    "predictor": "dobsym.examples.delayed_oscillator:reproduce",
+}
+
+# thesis Sec. 3.5.2
+_MAGLEV_THESIS = {
+    "Kx": [-60.58, 591.18, 40061],
+    "Kw0": [-0.098, 30.63, -529.13],
+    "Kw1": [0.17, -0.4, -137.5],
+    "Kw2": [0.007, -0.105, -4.08],
+    "rejection": [-2.1, 35.97, 742.16],
+}
+
+
+def _fmt_row(values: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{v:.6g}" for v in values) + "]"
+
+
+def demo_text() -> str:
+    """The text printed by ``dobsym demo``: MAGLEV gains (Thm 3.3.1, r = 2) vs Sec. 3.5.2."""
+    from . import dobc, examples, rejection_gain
+
+    case = examples.maglev()
+    design = dobc(case.model, gamma=0.1, R=1.0, r=2)
+    rej = rejection_gain(case.model, design.Kx, [0, 0, 1])
+    ours = {
+        "Kx": design.Kx[0],
+        "Kw0": design.Kw[0][0],
+        "Kw1": design.Kw[1][0],
+        "Kw2": design.Kw[2][0],
+        "rejection": rej[0],
+    }
+    lines = [
+        "MAGLEV DOBC (thesis Sec. 3.5.2): gamma = 0.1, R = 1, Cz = I3, r = 2",
+        f"ARE residual (relative): {design.are_residual:.2e}; "
+        f"convergence bandwidth min|eig(Acl)| = {design.convergence_bandwidth:.4g} rad/s",
+        "",
+        f"{'gain':<12}{'dobsym':<42}{'thesis':<30}",
+    ]
+    for key, label in (("Kx", "Kx"), ("Kw0", "K_w,0"), ("Kw1", "K_w,1"), ("Kw2", "K_w,2"),
+                       ("rejection", "K~_w (3.24)")):
+        lines.append(f"{label:<12}{_fmt_row(ours[key]):<42}{_fmt_row(_MAGLEV_THESIS[key]):<30}")
+    return "\n".join(lines)
+
+
+def _resolve(name: str) -> Callable[..., str] | None:
+    target = REPRODUCERS[name]
+    module, _, func = target.partition(":")
+    try:
+        mod = importlib.import_module(module)
+    except ImportError:  # pragma: no cover - every listed module ships with dobsym
+        return None
+    return getattr(mod, func, None)
+
+
+class _Progress:
+    """A plain text progress bar on stderr (no dependency)."""
+
+    def __init__(self, label: str, stream=sys.stderr) -> None:
+        self.label = label
+        self.stream = stream
+
+    def __call__(self, fraction: float, message: str = "") -> None:
+        fraction = float(np.clip(fraction, 0.0, 1.0))
+        width = 30
+        done = int(round(fraction * width))
+        bar = "#" * done + "-" * (width - done)
+        self.stream.write(f"\r{self.label:<10} [{bar}] {fraction * 100:5.1f}% {message:<40}")
+        if fraction >= 1.0:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    names = list(REPRODUCERS) if args.study == "all" else [args.study]
+    available = [(n, _resolve(n)) for n in names]
+    missing = [n for n, fn in available if fn is None]
+    if args.study != "all" and missing:
+        print(f"dobsym: the study {args.study!r} is not available in this version",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, fn in available:
+        if fn is None:
+            continue
+        sub = out / name
+        sub.mkdir(parents=True, exist_ok=True)
+        table = fn(sub, progress=_Progress(name))
+        print(f"\n== {name} -> {sub}\n{table}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``dobsym`` console command."""
+    parser = argparse.ArgumentParser(prog="dobsym", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("demo", help="design the MAGLEV DOBC and print its gains beside the thesis'")
+    rep = sub.add_parser("reproduce", help="reproduce a thesis study (figures and tables)")
+    rep.add_argument("study", choices=[*REPRODUCERS, "all"])
+    rep.add_argument("--out", default="dobsym-results", help="output folder (default: %(default)s)")
+    args = parser.parse_args(argv)
+    if args.command == "demo":
+        print(demo_text())
+        return 0
+    if args.command == "reproduce":
+        return _cmd_reproduce(args)
+    parser.error(f"unknown command {args.command!r}")  # pragma: no cover
+    return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

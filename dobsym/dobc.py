@@ -1,0 +1,349 @@
+"""Optimal DOBC synthesis of Thm 3.3.1 and the classical rejection baseline (3.24)/(3.29).
+
+The preview-optimal control (3.9) of the disturbed model (2.8) for the cost (2.9) is
+
+    u_gamma(t) = Kx x(t) + Kv int_t^inf e^{Acl^T (s - t)} S Bw w(s) ds,
+
+and Thm 3.3.1 truncates the integral by recursive integration by parts into
+
+    u(t) = Kx x_hat(t) + Kv Phi w_hat_r(t) = Kx x_hat + sum_i Kw[i] w_hat^{(i)}(t)    (3.10)
+
+with Phi = [(-Acl^T)^{-1} S Bw, ..., (-Acl^T)^{-(r+1)} S Bw]  (3.12).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.integrate
+import scipy.linalg
+
+from ._validation import as_matrix, as_vector, check_nonneg_int
+from .errors import DesignError, ModelError
+from .model import DisturbedModel
+
+__all__ = ["DOBC", "dobc", "rejection_gain", "check_stabilizable", "check_detectable"]
+
+_RANK_TOL = 1e-9
+
+
+def _fmt_mode(lam: complex) -> str:
+    if abs(lam.imag) < 1e-12:
+        return f"{lam.real:.6g}"
+    return f"{lam.real:.6g}{lam.imag:+.6g}j"
+
+
+def check_stabilizable(A: np.ndarray, B: np.ndarray, *, what: str = "(A, Bu)") -> None:
+    """Raise :class:`DesignError` naming the first uncontrollable mode with Re >= 0 (PBH test)."""
+    n = A.shape[0]
+    scale = max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)))
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -1e-9 * scale:
+            continue
+        M = np.hstack([lam * np.eye(n) - A, B.astype(complex)])
+        s = np.linalg.svd(M, compute_uv=False)
+        if s[-1] <= _RANK_TOL * scale * max(1.0, s[0] / scale):
+            raise DesignError(
+                f"{what} is not stabilizable (Assumption 3.1): the mode at "
+                f"lambda = {_fmt_mode(lam)} is uncontrollable and not stable"
+            )
+
+
+def check_detectable(A: np.ndarray, C: np.ndarray, *, what: str = "(A, Cz)") -> None:
+    """Raise :class:`DesignError` naming the first unobservable mode with Re >= 0 (PBH test)."""
+    try:
+        check_stabilizable(A.T, C.T, what=what)
+    except DesignError as exc:
+        msg = str(exc).replace("not stabilizable", "not detectable").replace(
+            "uncontrollable", "unobservable"
+        )
+        raise DesignError(msg) from None
+
+
+@dataclass(frozen=True, eq=False)
+class DOBC:
+    """Optimal-approximating DOBC of Thm 3.3.1 (eqs. 3.2, 3.10, 3.12).
+
+    Attributes
+    ----------
+    model : DisturbedModel
+        The design model.
+    gamma : float
+        Control weight in (2.9).
+    R : ndarray (m, m)
+        Control weighting matrix in (2.9).
+    r : int
+        Truncation order: estimates of w, w', ..., w^{(r)} are fed forward.
+    S : ndarray (n, n)
+        Stabilizing solution S_T of the ARE (3.2).
+    Kx : ndarray (m, n)
+        State-feedback (LQR) gain -(gamma R)^{-1} Bu^T S.
+    Kv : ndarray (m, n)
+        -(gamma R)^{-1} Bu^T.
+    Acl : ndarray (n, n)
+        Closed-loop matrix A + Bu Kx (Hurwitz).
+    Phi : ndarray (n, (r+1) q)
+        [(-Acl^T)^{-1} S Bw, ..., (-Acl^T)^{-(r+1)} S Bw], eq. (3.12).
+    Kw : tuple of ndarray (m, q)
+        K_{w,i} = Kv Phi_i, i = 0..r: the gain on the i-th disturbance derivative.
+    K : ndarray (m, n + (r+1) q)
+        [Kx, Kv Phi], the gain on the ESO state in (3.17b).
+    are_residual : float
+        Relative Frobenius residual of (3.2) at S.
+    convergence_bandwidth : float
+        min |eig(Acl)|: the series behind Thm 3.3.1 converges for sinusoidal disturbances
+        slower than this (rad per time unit) and diverges above it.
+    """
+
+    model: DisturbedModel
+    gamma: float
+    R: np.ndarray
+    r: int
+    S: np.ndarray
+    Kx: np.ndarray
+    Kv: np.ndarray
+    Acl: np.ndarray
+    Phi: np.ndarray
+    Kw: tuple[np.ndarray, ...]
+    K: np.ndarray
+    are_residual: float
+    convergence_bandwidth: float
+    _lu: tuple = field(repr=False, compare=False, default=())
+
+    @property
+    def Kw_stacked(self) -> np.ndarray:
+        """Kv Phi, the (m, (r+1) q) gain on the stacked disturbance state w_r."""
+        return self.K[:, self.model.n :]
+
+    def u(self, x_hat: object, w_hat_r: object) -> np.ndarray:
+        """Evaluate the DOBC law (3.10), u = Kx x_hat + Kv Phi w_hat_r.
+
+        ``w_hat_r`` stacks [w, w', ..., w^{(r)}] ((r+1) q entries), or is a (r+1, q) array
+        whose row i is the i-th derivative. Returns an (m,) array.
+        """
+        n, q = self.model.n, self.model.q
+        x = as_vector("x_hat", x_hat, size=n, error=ModelError)
+        w_arr = np.asarray(w_hat_r, dtype=float)
+        if w_arr.ndim == 2 and w_arr.shape == (self.r + 1, q):
+            w_arr = w_arr.reshape(-1)
+        w = as_vector("w_hat_r", w_arr, size=(self.r + 1) * q, error=ModelError)
+        return self.Kx @ x + self.Kw_stacked @ w
+
+    def function(self) -> ca.Function:
+        """The law (3.10) as a casadi.Function ``dobc: (x_hat[n], w_r[(r+1)q]) -> u[m]`` (SX)."""
+        x = ca.SX.sym("x_hat", self.model.n)
+        w = ca.SX.sym("w_r", (self.r + 1) * self.model.q)
+        u = ca.mtimes(ca.DM(self.Kx), x) + ca.mtimes(ca.DM(self.Kw_stacked), w)
+        return ca.Function("dobc", [x, w], [u], ["x_hat", "w_r"], ["u"])
+
+    def mu(self) -> float:
+        """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16), by adaptive quadrature."""
+        M = self.S @ self.model.Bw
+        AclT = self.Acl.T
+        decay = float(np.min(-np.real(np.linalg.eigvals(self.Acl))))
+
+        def integrand(s: float) -> float:
+            return float(np.linalg.norm(scipy.linalg.expm(AclT * s) @ M, 2))
+
+        # Integrate over decades of the slowest time constant; the tail beyond 60 of them
+        # is below e^{-60} relative and is dropped.
+        t_end = 60.0 / decay
+        edges = np.concatenate([[0.0], np.geomspace(1e-3 / decay, t_end, 12)])
+        total = 0.0
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            val, _ = scipy.integrate.quad(integrand, a, b, limit=200, epsabs=0, epsrel=1e-10)
+            total += val
+        return total
+
+    def truncation_bound(self, eps: float) -> float:
+        """Bound (3.16) on ||O_r(t)|| when ||w^{(r+1)}|| <= eps:
+
+        ``mu * ||Kv (-Acl^T)^{-(r+1)}||_2 * eps``.
+        """
+        eps_f = float(eps)
+        if not np.isfinite(eps_f) or eps_f < 0:
+            raise ValueError(f"eps must be finite and >= 0; got {eps!r}")
+        lu = self._lu
+        X = self.Kv.T.copy()  # (n, m); apply (-Acl^T)^{-T (r+1)} from the right via transposes
+        # Kv (-Acl^T)^{-(r+1)} = ((-Acl)^{-(r+1)} Kv^T)^T
+        for _ in range(self.r + 1):
+            X = scipy.linalg.lu_solve(lu, X, trans=1)
+        G = X.T
+        return self.mu() * float(np.linalg.norm(G, 2)) * eps_f
+
+
+def dobc(
+    model: DisturbedModel,
+    gamma: float,
+    R: object = None,
+    *,
+    r: int = 0,
+    disturbance_bandwidth: float | None = None,
+) -> DOBC:
+    """Design the optimal-approximating DOBC of Thm 3.3.1 (eqs. 3.2, 3.10, 3.12).
+
+    Parameters
+    ----------
+    model : DisturbedModel
+        The disturbed model (2.8).
+    gamma : float
+        Control weight gamma > 0 of the cost (2.9).
+    R : (m, m) array_like, optional
+        Symmetric positive definite control weight; identity by default. A scalar is accepted
+        when m = 1.
+    r : int
+        Truncation order (number of disturbance derivatives fed forward, minus one).
+    disturbance_bandwidth : float, optional
+        Declared bandwidth of the disturbance (rad per time unit). If it exceeds the design's
+        ``convergence_bandwidth`` a :class:`RuntimeWarning` is issued: above that frequency the
+        truncated series diverges and raising ``r`` makes the law worse.
+
+    Returns
+    -------
+    DOBC
+
+    Raises
+    ------
+    DesignError
+        (A, Bu) not stabilizable or (A, Cz) not detectable (Assumption 3.1), naming the mode.
+    ValueError
+        gamma <= 0, R not symmetric positive definite, r not a non-negative integer.
+
+    Examples
+    --------
+    >>> import dobsym
+    >>> G = dobsym.examples.maglev().model
+    >>> d = dobsym.dobc(G, gamma=0.1, r=2)
+    >>> d.Kx.round(2)
+    array([[  -60.58,   591.18, 40061.11]])
+    """
+    if not isinstance(model, DisturbedModel):
+        raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
+    try:
+        g = float(gamma)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"gamma must be a positive real number; got {gamma!r}") from exc
+    if not np.isfinite(g) or g <= 0:
+        raise ValueError(f"gamma must be finite and > 0; got {gamma!r}")
+    r_ = check_nonneg_int("r", r)
+    m = model.m
+    if R is None:
+        R_ = np.eye(m)
+    else:
+        if np.ndim(R) == 0 and m != 1:
+            raise ValueError(f"a scalar R needs m = 1; this model has m = {m} inputs")
+        R_ = as_matrix("R", R, rows=m, cols=m, rows_label=f"m = {m}", error=ValueError)
+    if not np.allclose(R_, R_.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(R_).max())):
+        raise ValueError("R must be symmetric; got R - R^T != 0")
+    R_ = 0.5 * (R_ + R_.T)
+    try:
+        np.linalg.cholesky(R_)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            f"R must be positive definite; its smallest eigenvalue is {np.linalg.eigvalsh(R_)[0]:.3g}"
+        ) from None
+
+    A, Bu, Bw, Cz = model.A, model.Bu, model.Bw, model.Cz
+    check_stabilizable(A, Bu, what="(A, Bu)")
+    check_detectable(A, Cz, what="(A, Cz)")
+
+    gR = g * R_
+    Q = Cz.T @ Cz
+    try:
+        S = scipy.linalg.solve_continuous_are(A, Bu, Q, gR)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"the ARE (3.2) could not be solved: {exc}") from exc
+    S = 0.5 * (S + S.T)
+    cho = scipy.linalg.cho_factor(gR)
+    Kv = -scipy.linalg.cho_solve(cho, Bu.T)  # -(gamma R)^{-1} Bu^T
+    Kx = Kv @ S
+    Acl = A + Bu @ Kx
+    res = A.T @ S + S @ A + S @ Bu @ Kv @ S + Q  # Bu Kv = -Bu (gR)^{-1} Bu^T
+    denom = max(
+        np.linalg.norm(A.T @ S, "fro") * 2 + np.linalg.norm(S @ Bu @ Kv @ S, "fro")
+        + np.linalg.norm(Q, "fro"),
+        np.finfo(float).tiny,
+    )
+    are_res = float(np.linalg.norm(res, "fro") / denom)
+    eig = np.linalg.eigvals(Acl)
+    if np.max(eig.real) >= 0:
+        raise DesignError(
+            f"the closed loop A + Bu Kx is not Hurwitz (max Re eig = {np.max(eig.real):.3g}); "
+            "the ARE solution is not stabilizing"
+        )
+    # (-Acl^T)^{-i} S Bw by one LU factorization and repeated solves, never an inverse.
+    lu = scipy.linalg.lu_factor(-Acl.T)
+    blocks = []
+    X = S @ Bw
+    for _ in range(r_ + 1):
+        X = scipy.linalg.lu_solve(lu, X)
+        blocks.append(X)
+    Phi = np.hstack(blocks)
+    Kw = tuple(Kv @ b for b in blocks)
+    K = np.hstack([Kx, Kv @ Phi])
+    bw = float(np.min(np.abs(eig)))
+    for a in (R_, S, Kx, Kv, Acl, Phi, K, *Kw):
+        a.flags.writeable = False
+    design = DOBC(
+        model=model,
+        gamma=g,
+        R=R_,
+        r=r_,
+        S=S,
+        Kx=Kx,
+        Kv=Kv,
+        Acl=Acl,
+        Phi=Phi,
+        Kw=Kw,
+        K=K,
+        are_residual=are_res,
+        convergence_bandwidth=bw,
+        _lu=lu,
+    )
+    if disturbance_bandwidth is not None:
+        dbw = float(disturbance_bandwidth)
+        if not np.isfinite(dbw) or dbw < 0:
+            raise ValueError(f"disturbance_bandwidth must be finite and >= 0; got {dbw!r}")
+        if dbw > bw:
+            warnings.warn(
+                f"the declared disturbance bandwidth {dbw:.4g} rad/unit exceeds the DOBC's "
+                f"convergence bandwidth min|eig(Acl)| = {bw:.4g}: the series of Thm 3.3.1 "
+                "diverges there and a larger r makes the law worse; lower gamma or r",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    return design
+
+
+def rejection_gain(model: DisturbedModel, Kx: object, Theta: object) -> np.ndarray:
+    """Static disturbance-rejection gain of (3.24)/(3.29) (Yang et al. 2011; Li et al. 2012).
+
+    ``K~w = -[Theta (A + Bu Kx)^{-1} Bu]^{-1} Theta (A + Bu Kx)^{-1} Bw`` rejects constant
+    disturbances in the steady state of Theta x. Theta must have m rows (one per input) so that
+    ``Theta (A + Bu Kx)^{-1} Bu`` is square.
+
+    Returns
+    -------
+    ndarray (m, q)
+    """
+    if not isinstance(model, DisturbedModel):
+        raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
+    n, m = model.n, model.m
+    Kx_ = as_matrix("Kx", Kx, rows=m, cols=n, rows_label=f"m = {m}", cols_label=f"n = {n}",
+                    vector="row")
+    Th = as_matrix("Theta", Theta, rows=m, cols=n, rows_label=f"m = {m}",
+                   cols_label=f"n = {n}", vector="row")
+    Acl = model.A + model.Bu @ Kx_
+    if np.max(np.linalg.eigvals(Acl).real) >= 0:
+        raise DesignError("A + Bu Kx must be Hurwitz for the rejection gain (3.24)")
+    lu = scipy.linalg.lu_factor(Acl)
+    Xu = Th @ scipy.linalg.lu_solve(lu, model.Bu)
+    Xw = Th @ scipy.linalg.lu_solve(lu, model.Bw)
+    if np.linalg.cond(Xu) > 1e12:
+        raise DesignError("Theta (A + Bu Kx)^{-1} Bu is singular: Theta x cannot be steered by u")
+    return -np.linalg.solve(Xu, Xw)
+
+

@@ -1,0 +1,93 @@
+"""Common container for the thesis case studies."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import casadi as ca
+import numpy as np
+
+from ..model import DisturbedModel, Linearization, linearize
+
+__all__ = ["CaseStudy", "freeze_params"]
+
+
+def freeze_params(params: Mapping[str, float]) -> Mapping[str, float]:
+    return MappingProxyType(dict(params))
+
+
+@dataclass(frozen=True, eq=False)
+class CaseStudy:
+    """A thesis case study: the design model, its parameters and the nonlinear plant.
+
+    Attributes
+    ----------
+    name : str
+        Short name ("maglev", "glucose", ...).
+    model : DisturbedModel
+        The LTI disturbed model used for design (obtained by :func:`dobsym.linearize` of
+        ``f`` at the operating point).
+    params : Mapping[str, float]
+        The table values of the thesis (read-only).
+    f : casadi.Function
+        The nonlinear disturbed model ``(x, u, w) -> x'`` that ``model`` linearizes
+        (w: the unknown disturbance inputs of the design model, zero at the operating point).
+    g, h : casadi.Function
+        Measured and controlled outputs ``x -> y`` and ``x -> z`` (absolute coordinates).
+    plant : casadi.Function
+        The simulation plant ``(x, u, d) -> x'`` where ``d`` are the known exogenous inputs of
+        the scenario (rail velocity, meal glucose appearance, ...), unknown to the controller.
+    x_op, u_op, w_op : ndarray
+        Operating point (absolute coordinates); the design model is in deviations from it.
+    linearization : Linearization
+        The full result of the linearization (including the equilibrium residual).
+    """
+
+    name: str
+    model: DisturbedModel
+    params: Mapping[str, float]
+    f: ca.Function
+    g: ca.Function
+    h: ca.Function
+    plant: ca.Function
+    x_op: np.ndarray
+    u_op: np.ndarray
+    w_op: np.ndarray
+    linearization: Linearization
+    description: str = ""
+
+
+def build_case(
+    name: str,
+    params: Mapping[str, float],
+    f: ca.Function,
+    g: ca.Function,
+    h: ca.Function,
+    plant: ca.Function,
+    x_op: np.ndarray,
+    u_op: np.ndarray,
+    *,
+    delay: float = 0.0,
+    description: str = "",
+    tol: float = 1e-9,
+) -> CaseStudy:
+    w_op = np.zeros(f.numel_in(2))
+    lin = linearize(f, x_op, u_op, w_op, g=g, h=h, delay=delay, tol=tol)
+    for a in (x_op, u_op, w_op):
+        a.flags.writeable = False
+    return CaseStudy(
+        name=name,
+        model=lin.model,
+        params=freeze_params(params),
+        f=f,
+        g=g,
+        h=h,
+        plant=plant,
+        x_op=x_op,
+        u_op=u_op,
+        w_op=w_op,
+        linearization=lin,
+        description=description,
+    )
