@@ -6,20 +6,25 @@ Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order E
 """
 
 from . import examples
+from .controller import Controller, controller
 from .dobc import DOBC, dobc, rejection_gain
 from .errors import DesignError, DobsymError, ModelError, SolverError
 from .model import DisturbedModel, Linearization, linearize
+from .observer import ESO
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Controller",
     "DOBC",
+    "ESO",
     "DesignError",
     "DisturbedModel",
     "DobsymError",
     "Linearization",
     "ModelError",
     "SolverError",
+    "controller",
     "dobc",
     "examples",
     "linearize",

@@ -10,13 +10,15 @@ with A_bar = [[A, Bw Pi], [0, Upsilon]], Pi = [I_q, 0], Upsilon the block shift,
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ._validation import check_nonneg_int
 from .errors import DesignError
 from .model import DisturbedModel
 
-__all__ = ["ESO"]
+__all__ = ["ESO", "DiscreteObserver", "discretize", "observer_matrix"]
 
 
 class ESO:
@@ -98,3 +100,74 @@ def _check_observable(A: np.ndarray, C: np.ndarray) -> None:
             )
 
 
+
+
+def _check_gain(eso: ESO, L: object) -> np.ndarray:
+    from ._validation import as_matrix
+
+    return as_matrix("L", L, rows=eso.l, cols=eso.p, rows_label=f"l = {eso.l}",
+                     cols_label=f"p = {eso.p}", error=ValueError)
+
+
+def observer_matrix(eso: ESO, L: object) -> np.ndarray:
+    """The observer error matrix A_bar - L C_bar of (3.19)."""
+    return eso.A - _check_gain(eso, L) @ eso.C
+
+
+@dataclass(frozen=True, eq=False)
+class DiscreteObserver:
+    """Sampled ESO (3.17a) with u through a ZOH and y through a ZOH or a FOH.
+
+    The exact discretization over one period Ts of eta' = F eta + Bu u + L y (F = A_bar - L C_bar)
+    gives, with u held and y held (``"zoh"``) or linearly interpolated (``"foh"``),
+
+        eta_{k+1} = Phi eta_k + Gamma_u u_k + Gamma_1 y_k + Gamma_2 (y_{k+1} - y_k),
+
+    with Gamma_2 = 0 for ``"zoh"``. It is realised causally with the carried state
+    ``zeta_k = eta_k - Gamma_u u_{k-1} - Gamma_2 y_k``:
+
+        eta_hat_k = zeta_k + Gamma_u u_{k-1} + Gamma_2 y_k,
+        zeta_{k+1} = Phi eta_hat_k + (Gamma_1 - Gamma_2) y_k,
+
+    so that the observer is always fed the input actually applied over the last period.
+    """
+
+    eso: ESO
+    L: np.ndarray
+    Ts: float
+    method: str
+    Phi: np.ndarray
+    Gamma_u: np.ndarray
+    Gamma_1: np.ndarray
+    Gamma_2: np.ndarray
+
+
+def discretize(eso: ESO, L: object, Ts: float, method: str = "zoh") -> DiscreteObserver:
+    """Exact discretization of the ESO (3.17a) by block-matrix exponentials (Van Loan)."""
+    import scipy.linalg
+
+    from ._validation import check_choice, check_positive
+
+    L_ = _check_gain(eso, L)
+    T = check_positive("Ts", Ts)
+    check_choice("method", method, ("zoh", "foh"))
+    F = eso.A - L_ @ eso.C
+    B = np.hstack([eso.Bu, L_])
+    l, nb = F.shape[0], B.shape[1]
+    # expm([[F, B, 0], [0, 0, I/T], [0, 0, 0]] T) = [[Phi, G1, G2], ...]:
+    # G1 = int_0^T e^{F s} ds B, G2 = int_0^T e^{F (T - s)} (s / T) ds B.
+    M = np.zeros((l + 2 * nb, l + 2 * nb))
+    M[:l, :l] = F * T
+    M[:l, l : l + nb] = B * T
+    M[l : l + nb, l + nb :] = np.eye(nb)
+    E = scipy.linalg.expm(M)
+    Phi = E[:l, :l]
+    G1 = E[:l, l : l + nb]
+    G2 = E[:l, l + nb :]
+    m = eso.m
+    Gu = G1[:, :m]
+    Gamma_1 = G1[:, m:]
+    Gamma_2 = G2[:, m:] if method == "foh" else np.zeros_like(Gamma_1)
+    for a in (L_, Phi, Gu, Gamma_1, Gamma_2):
+        a.flags.writeable = False
+    return DiscreteObserver(eso, L_, T, method, Phi, Gu, Gamma_1, Gamma_2)
