@@ -242,8 +242,9 @@ def dobc(
     try:
         np.linalg.cholesky(R_)
     except np.linalg.LinAlgError:
+        lam_min = np.linalg.eigvalsh(R_)[0]
         raise ValueError(
-            f"R must be positive definite; its smallest eigenvalue is {np.linalg.eigvalsh(R_)[0]:.3g}"
+            f"R must be positive definite; its smallest eigenvalue is {lam_min:.3g}"
         ) from None
 
     A, Bu, Bw, Cz = model.A, model.Bu, model.Bw, model.Cz
