@@ -10,8 +10,11 @@ with A_bar = [[A, Bw Pi], [0, Upsilon]], Pi = [I_q, 0], Upsilon the block shift,
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
+from typing import Literal
 
+import casadi as ca
 import numpy as np
 
 from ._validation import check_nonneg_int
@@ -19,6 +22,8 @@ from .errors import DesignError
 from .model import DisturbedModel
 
 __all__ = ["ESO", "DiscreteObserver", "discretize", "observer_matrix"]
+
+Structure = Literal["full", "decoupled"]
 
 
 class ESO:
@@ -76,6 +81,137 @@ class ESO:
         for name, val in (("model", model), ("r", r_), ("l", l), ("n", n), ("q", q), ("m", m),
                           ("p", p)):
             object.__setattr__(self, name, val)
+
+    # --- gains ------------------------------------------------------------------------------
+
+    def place(self, poles: object, *, structure: Structure = "full") -> np.ndarray:
+        """Observer gain L (l x p) placing eig(A_bar - L C_bar) of (3.19) at ``poles``.
+
+        Parameters
+        ----------
+        poles : array_like
+            ``l`` poles, closed under complex conjugation, in the open left half-plane for a
+            convergent observer (not enforced: any location is placed). With
+            ``structure="decoupled"`` a sequence of per-channel sequences is also accepted,
+            one per state, each as long as that channel (see below).
+        structure : {"full", "decoupled"}
+            ``"full"`` (default): generic MIMO placement, scipy's Yang-Tits ``place_poles`` for
+            p > 1 (a pole may then be repeated at most rank(C_bar) = p times) and an exact
+            observer-canonical (Ackermann) construction on a balanced realisation for p = 1
+            (any multiplicity).
+            ``"decoupled"``: for models where each measured output observes its own state and
+            disturbance chain (Cy invertible, each disturbance entering one state only, as in
+            MAGLEV with Cy = Bw = I3). L cancels the state coupling of A_bar so that the error
+            dynamics (3.19) split into one chain per state,
+            ``e_xi' = -c_1 e_xi + b e_w, e_w^{(k)}' = -l_{k+1} e_xi + e_w^{(k+1)}``,
+            each with the characteristic polynomial of the poles dealt to it; this is the
+            structure of the L printed in Sec. 3.5.3. A flat list of poles is dealt to the
+            channels in order of decreasing modulus, each real pole or conjugate pair to the
+            channel with the most room left (ties: the smallest sum of moduli so far), so the
+            channels get similar pole sets.
+
+        The structure matters: with the same 12 poles near -20, the generic MIMO placement on
+        MAGLEV gives a strongly cross-coupled L under which the nonlinear MAGLEV of Sec. 3.5
+        loses levitation, while the decoupled L reproduces the thesis' behaviour.
+
+        Returns
+        -------
+        ndarray (l, p)
+
+        Raises
+        ------
+        ValueError
+            Wrong number of poles, poles not closed under conjugation, unknown structure.
+        DesignError
+            ``"decoupled"`` on a model without that structure, or a multiplicity that the
+            generic placement cannot achieve with p outputs.
+        """
+        from ._validation import check_choice
+
+        check_choice("structure", structure, ("full", "decoupled"))
+        if structure == "decoupled":
+            sizes, _ = _decoupled_channels(self)
+            if _is_nested(poles):
+                groups = [_check_poles(f"poles[{i}]", g, k) for i, (g, k) in
+                          enumerate(zip(_as_list(poles, len(sizes)), sizes, strict=True))]
+            else:
+                groups = _deal(_check_poles("poles", poles, self.l), sizes)
+            return _place_decoupled(self, groups)
+        lam = _check_poles("poles", poles, self.l)
+        if self.p == 1:
+            return _place_siso(self.A, self.C, lam)
+        return _place_mimo(self.A, self.C, lam)
+
+    def bandwidth(self, omega_o: float) -> np.ndarray:
+        """Gain L with every observer pole at ``-omega_o``: the ESO bandwidth parametrization.
+
+        The characteristic polynomial of A_bar - L C_bar (3.19) becomes (s + omega_o)^l. The
+        pole is repeated l times, which scipy's ``place_poles`` refuses beyond rank(C_bar), so
+        the gain is built per output channel: the decoupled chains of :meth:`place` when the
+        model has that structure, the exact single-output (Ackermann) construction when
+        p = 1, and otherwise the single-output construction on the first output combination
+        ``f^T y`` (a unit vector, or the sum of outputs) that keeps (A_bar, f^T C_bar)
+        observable, ``L = l f^T``.
+
+        Examples
+        --------
+        The ESO of Sec. 4.4 (x' = x + u + w, r = 0) with L = [41, 400]^T has both poles at -20:
+
+        >>> import dobsym
+        >>> eso = dobsym.ESO(dobsym.examples.coupled_scalar().model, 0)
+        >>> eso.bandwidth(20.0).ravel().round(6).tolist()
+        [41.0, 400.0]
+        """
+        from ._validation import check_positive
+
+        w0 = check_positive("omega_o", omega_o)
+        lam = np.full(self.l, -w0, dtype=complex)
+        try:
+            sizes, _ = _decoupled_channels(self)
+        except DesignError:
+            sizes = None
+        if sizes is not None:
+            return _place_decoupled(self, [np.full(k, -w0, dtype=complex) for k in sizes])
+        if self.p == 1:
+            return _place_siso(self.A, self.C, lam)
+        candidates = [np.eye(self.p)[i] for i in range(self.p)] + [np.ones(self.p)]
+        best = None
+        for f in candidates:
+            O = _obsv(self.A, f @ self.C)
+            c = np.linalg.cond(_balanced_obsv(self.A, f @ self.C))
+            if np.linalg.matrix_rank(O) == self.l and (best is None or c < best[0]):
+                best = (c, f)
+        if best is None:
+            raise DesignError(
+                "bandwidth: no single output combination (unit vectors, sum of outputs) "
+                "observes (A_bar, C_bar); use place(..., structure='full') with distinct poles"
+            )
+        f = best[1]
+        l1 = _place_siso(self.A, f.reshape(1, -1) @ self.C, lam)
+        return l1 @ f.reshape(1, -1)
+
+    # --- discretization and CasADi ----------------------------------------------------------
+
+    def discretize(self, L: object, Ts: float, *, method: str = "zoh") -> DiscreteObserver:
+        """Exact sampled observer of (3.17a): see :func:`discretize` and
+        :class:`DiscreteObserver` (``"zoh"`` or ``"foh"`` hold on y, ZOH on u)."""
+        return discretize(self, L, Ts, method)
+
+    def rhs_function(self, L: object) -> ca.Function:
+        """CasADi Function ``eso_rhs: (eta_hat, y, u) -> eta_hat_dot`` of (3.17a)."""
+        L_ = _check_gain(self, L)
+        eta = ca.SX.sym("eta_hat", self.l)
+        y = ca.SX.sym("y", self.p)
+        u = ca.SX.sym("u", self.m)
+        F = self.A - L_ @ self.C
+        rhs = (ca.mtimes(ca.DM(F), eta) + ca.mtimes(ca.DM(self.Bu), u)
+               + ca.mtimes(ca.DM(L_), y))
+        return ca.Function("eso_rhs", [eta, y, u], [rhs], ["eta_hat", "y", "u"],
+                           ["eta_hat_dot"])
+
+    def error_matrix(self, L: object) -> np.ndarray:
+        """A_bar - L C_bar, the matrix of the estimation error dynamics (3.19)."""
+        return observer_matrix(self, L)
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"ESO is immutable; cannot set {name!r}")
@@ -141,6 +277,23 @@ class DiscreteObserver:
     Gamma_1: np.ndarray
     Gamma_2: np.ndarray
 
+    def step_function(self) -> ca.Function:
+        """CasADi Function ``eso_step: (eta, y, u_prev) -> (eta_next, eta_hat)``.
+
+        ``eta`` is the carried state zeta_k of the causal realisation above, ``y`` the sample
+        y_k, ``u_prev`` the input applied over [t_{k-1}, t_k); ``eta_hat`` is the estimate
+        eta_hat_k of (3.17a) at t_k.
+        """
+        l, p, m = self.Phi.shape[0], self.Gamma_1.shape[1], self.Gamma_u.shape[1]
+        zeta = ca.SX.sym("eta", l)
+        y = ca.SX.sym("y", p)
+        u = ca.SX.sym("u_prev", m)
+        eta_hat = zeta + ca.mtimes(ca.DM(self.Gamma_u), u) + ca.mtimes(ca.DM(self.Gamma_2), y)
+        nxt = ca.mtimes(ca.DM(self.Phi), eta_hat) + ca.mtimes(
+            ca.DM(self.Gamma_1 - self.Gamma_2), y)
+        return ca.Function("eso_step", [zeta, y, u], [nxt, eta_hat], ["eta", "y", "u_prev"],
+                           ["eta_next", "eta_hat"])
+
 
 def discretize(eso: ESO, L: object, Ts: float, method: str = "zoh") -> DiscreteObserver:
     """Exact discretization of the ESO (3.17a) by block-matrix exponentials (Van Loan)."""
@@ -171,3 +324,208 @@ def discretize(eso: ESO, L: object, Ts: float, method: str = "zoh") -> DiscreteO
     for a in (L_, Phi, Gu, Gamma_1, Gamma_2):
         a.flags.writeable = False
     return DiscreteObserver(eso, L_, T, method, Phi, Gu, Gamma_1, Gamma_2)
+
+
+# --- pole placement helpers -------------------------------------------------------------------
+
+_POLE_TOL = 1e-9
+
+
+def _check_poles(name: str, poles: object, count: int) -> np.ndarray:
+    """Poles as a complex vector of ``count`` entries, closed under conjugation."""
+    try:
+        lam = np.asarray(poles, dtype=complex).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a vector of complex numbers ({exc})") from exc
+    if np.ndim(poles) > 1 and np.asarray(poles).ndim > 1 and 1 not in np.shape(poles):
+        raise ValueError(f"{name} must be a vector; got shape {np.shape(poles)}")
+    if lam.size != count:
+        raise ValueError(f"{name} must have {count} entries (the observer order); got "
+                         f"{lam.size}")
+    if not np.all(np.isfinite(lam)):
+        raise ValueError(f"{name} must be finite; got {lam}")
+    scale = np.maximum(1.0, np.abs(lam))
+    lam = np.where(np.abs(lam.imag) <= _POLE_TOL * scale, lam.real + 0j, lam)
+    upper = [k for k in range(lam.size) if lam[k].imag > 0]
+    lower = [k for k in range(lam.size) if lam[k].imag < 0]
+    out = [complex(z.real) for z in lam if z.imag == 0]
+    for k in upper:
+        if not lower:
+            raise ValueError(f"{name} must be closed under complex conjugation: "
+                             f"{lam[k]:.6g} has no conjugate")
+        d = [abs(lam[j] - np.conj(lam[k])) for j in lower]
+        j = int(np.argmin(d))
+        if d[j] > 1e-8 * scale[k]:
+            raise ValueError(f"{name} must be closed under complex conjugation: "
+                             f"{lam[k]:.6g} has no conjugate")
+        z = 0.5 * (lam[k] + np.conj(lam[lower.pop(j)]))
+        out += [z, np.conj(z)]
+    if lower:
+        raise ValueError(f"{name} must be closed under complex conjugation: "
+                         f"{lam[lower[0]]:.6g} has no conjugate")
+    return np.array(out, dtype=complex)
+
+
+def _is_nested(poles: object) -> bool:
+    if isinstance(poles, np.ndarray):
+        return poles.ndim == 2 and poles.shape[0] > 1 and poles.shape[1] > 1
+    if isinstance(poles, (list, tuple)):
+        return any(isinstance(g, (list, tuple, np.ndarray)) for g in poles)
+    return False
+
+
+def _as_list(poles: object, channels: int) -> list:
+    groups = list(poles)  # type: ignore[call-overload]
+    if len(groups) != channels:
+        raise ValueError(f"poles given per channel must have {channels} groups (one per "
+                         f"state channel); got {len(groups)}")
+    return groups
+
+
+def _decoupled_channels(eso: ESO) -> tuple[list[int], dict[int, tuple[int, float]]]:
+    """Channel sizes per state and the disturbance (index, gain) entering each state."""
+    mdl = eso.model
+    n, q = mdl.n, mdl.q
+    why = None
+    if mdl.p != n:
+        why = f"it needs every state measured (p = n); here p = {mdl.p}, n = {n}"
+    elif np.linalg.cond(mdl.Cy) > 1e10:
+        why = "it needs an invertible Cy (every state measured)"
+    chans: dict[int, tuple[int, float]] = {}
+    if why is None:
+        tol = 1e-12 * max(1.0, float(np.max(np.abs(mdl.Bw))))
+        for j in range(q):
+            rows = np.flatnonzero(np.abs(mdl.Bw[:, j]) > tol)
+            if rows.size != 1:
+                why = (f"it needs each disturbance to enter one state only; disturbance {j} "
+                       f"enters {rows.size} states")
+                break
+            i = int(rows[0])
+            if i in chans:
+                why = f"state {i} receives two disturbances ({chans[i][0]} and {j})"
+                break
+            chans[i] = (j, float(mdl.Bw[i, j]))
+    if why is not None:
+        raise DesignError(f"structure='decoupled' does not apply to this model: {why}; use "
+                          "structure='full'")
+    sizes = [1 + (eso.r + 1) * (i in chans) for i in range(n)]
+    return sizes, chans
+
+
+def _deal(lam: np.ndarray, sizes: list[int]) -> list[np.ndarray]:
+    """Deal real poles and conjugate pairs to channels of the given sizes (balanced)."""
+    atoms = [[z] for z in lam if z.imag == 0] + [[z, np.conj(z)] for z in lam if z.imag > 0]
+    atoms.sort(key=lambda a: (-abs(a[0]), a[0].real, a[0].imag))
+    reals_left = sum(len(a) == 1 for a in atoms)
+    rem = list(sizes)
+    if reals_left < sum(k % 2 for k in rem):
+        raise DesignError(
+            f"cannot deal the poles to the decoupled channels of sizes {sizes}: each channel "
+            f"of odd size needs a real pole, and only {reals_left} of the poles are real"
+        )
+    groups: list[list[complex]] = [[] for _ in sizes]
+    sums = [0.0] * len(sizes)
+    for a in atoms:
+        s = len(a)
+        best = None
+        for i, k in enumerate(rem):
+            if k < s:
+                continue
+            after = rem[:i] + [k - s] + rem[i + 1:]
+            if reals_left - (s == 1) < sum(v % 2 for v in after):
+                continue
+            key = (-k / sizes[i], sums[i], i)
+            if best is None or key < best[0]:
+                best = (key, i)
+        if best is None:  # pragma: no cover - excluded by the parity check above
+            raise DesignError(f"cannot deal the poles to channels of sizes {sizes}")
+        i = best[1]
+        groups[i] += a
+        rem[i] -= s
+        sums[i] += s * abs(a[0])
+        reals_left -= s == 1
+    return [np.array(g, dtype=complex) for g in groups]
+
+
+def _place_decoupled(eso: ESO, groups: list[np.ndarray]) -> np.ndarray:
+    sizes, chans = _decoupled_channels(eso)
+    n, q = eso.n, eso.q
+    M = np.zeros((eso.l, n))
+    for i, (g, k) in enumerate(zip(groups, sizes, strict=True)):
+        if g.size != k:
+            raise ValueError(f"channel {i} needs {k} poles; got {g.size}")
+        c = np.real(np.poly(g))
+        M[i, i] = -c[1]
+        if i in chans:
+            j, b = chans[i]
+            for d in range(eso.r + 1):
+                M[n + d * q + j, i] = -c[d + 2] / b
+    # (A_bar - L C_bar)[:, :n] = M, i.e. L Cy = A_bar[:, :n] - M (Cy invertible).
+    return np.linalg.solve(eso.model.Cy.T, (eso.A[:, :n] - M).T).T
+
+
+def _obsv(A: np.ndarray, C: np.ndarray) -> np.ndarray:
+    C = np.atleast_2d(C)
+    rows = [C]
+    for _ in range(A.shape[0] - 1):
+        rows.append(rows[-1] @ A)
+    return np.vstack(rows)
+
+
+def _balance(A: np.ndarray) -> np.ndarray:
+    import scipy.linalg
+
+    _, (s, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    return s
+
+
+def _balanced_obsv(A: np.ndarray, C: np.ndarray) -> np.ndarray:
+    s = _balance(A)
+    return _obsv(A * s[None, :] / s[:, None], np.atleast_2d(C) * s)
+
+
+def _place_siso(A: np.ndarray, C: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Ackermann's formula L = p(A) O^{-1} e_l on the balanced realisation (any multiplicity)."""
+    s = _balance(A)
+    Ab = A * s[None, :] / s[:, None]
+    Cb = C * s
+    l = A.shape[0]
+    O = _obsv(Ab, Cb)
+    if np.linalg.matrix_rank(O) < l:
+        raise DesignError("(A_bar, C_bar) is not observable from this output")
+    c = np.real(np.poly(lam))
+    pA = np.zeros_like(Ab)
+    for ck in c:  # Horner: p(A) = (((A + c1) A + c2) A ...)
+        pA = pA @ Ab + ck * np.eye(l)
+    e = np.zeros(l)
+    e[-1] = 1.0
+    Lb = pA @ np.linalg.solve(O, e)
+    return (s * Lb).reshape(l, 1)
+
+
+def _place_mimo(A: np.ndarray, C: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    import scipy.signal
+
+    p = C.shape[0]
+    vals, counts = np.unique(np.round(lam, 9), return_counts=True)
+    if counts.max() > p:
+        z = complex(vals[int(np.argmax(counts))])
+        zs = f"{z.real:.6g}" if z.imag == 0 else f"{z:.6g}"
+        raise DesignError(
+            f"structure='full' cannot place the pole {zs} {counts.max()} times with "
+            f"p = {p} outputs (multiplicity at most rank(C_bar) = {p}); use distinct poles, "
+            "structure='decoupled' or bandwidth()"
+        )
+    try:
+        with warnings.catch_warnings():
+            # YT's "convergence not reached" concerns its robustness criterion only; the poles
+            # are placed (checked below).
+            warnings.simplefilter("ignore", UserWarning)
+            res = scipy.signal.place_poles(A.T, C.T, lam, method="YT", maxiter=100)
+    except ValueError as exc:
+        raise DesignError(f"pole placement failed: {exc}") from exc
+    L = np.asarray(res.gain_matrix).T
+    got = np.sort_complex(np.linalg.eigvals(A - L @ C))
+    if np.max(np.abs(got - np.sort_complex(lam))) > 1e-6 * max(1.0, float(np.max(np.abs(lam)))):
+        raise DesignError(f"pole placement failed: placed {got}, requested {lam}")
+    return L
