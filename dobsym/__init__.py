@@ -6,6 +6,7 @@ Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order E
 """
 
 from . import examples
+from .codegen import CBuildError, CPackage, CVerification, generate_c, verify_c
 from .controller import Controller, controller
 from .dobc import DOBC, dobc, rejection_gain
 from .errors import DesignError, DobsymError, ModelError, SolverError
@@ -15,6 +16,11 @@ from .observer import ESO
 __version__ = "0.1.0"
 
 __all__ = [
+    "CBuildError",
+    "CPackage",
+    "CVerification",
+    "generate_c",
+    "verify_c",
     "Controller",
     "DOBC",
     "ESO",
