@@ -12,6 +12,22 @@ from .dobc import DOBC, dobc, rejection_gain
 from .errors import DesignError, DobsymError, ModelError, SolverError
 from .model import DisturbedModel, Linearization, linearize
 from .observer import ESO
+from .ocp import (
+    BackwardSweep,
+    ClosedLoopCost,
+    PreviewOCPSolution,
+    backward_sweep,
+    closed_loop_cost,
+    solve_preview_ocp,
+)
+from .preview import (
+    PreviewControl,
+    PreviewLaw,
+    PreviewTrajectory,
+    preview_control,
+    preview_control_trajectory,
+    preview_law,
+)
 
 __version__ = "0.1.0"
 
@@ -35,4 +51,16 @@ __all__ = [
     "examples",
     "linearize",
     "rejection_gain",
+    "BackwardSweep",
+    "ClosedLoopCost",
+    "PreviewOCPSolution",
+    "backward_sweep",
+    "closed_loop_cost",
+    "solve_preview_ocp",
+    "PreviewControl",
+    "PreviewLaw",
+    "PreviewTrajectory",
+    "preview_control",
+    "preview_control_trajectory",
+    "preview_law",
 ]
