@@ -453,7 +453,7 @@ def roundoff_bound(
 
 
 def _make(pkg: CPackage, target: str, *, cflags: str, cc: str, make: str) -> str:
-    cmd = [make, "-C", str(pkg.out_dir), f"CC={cc}", f"CFLAGS={cflags}", target]
+    cmd = [make, "-B", "-C", str(pkg.out_dir), f"CC={cc}", f"CFLAGS={cflags}", target]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     except FileNotFoundError as exc:
