@@ -28,6 +28,7 @@ from .preview import (
     preview_control_trajectory,
     preview_law,
 )
+from .simulate import SimulationDiverged, SimulationResult, simulate
 
 __version__ = "0.1.0"
 
@@ -63,4 +64,7 @@ __all__ = [
     "preview_control",
     "preview_control_trajectory",
     "preview_law",
+    "SimulationDiverged",
+    "SimulationResult",
+    "simulate",
 ]

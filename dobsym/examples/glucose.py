@@ -13,18 +13,50 @@ plant (3.27).
 Meal convention (3.27): ``d(t) = C_H / (V_G tau_m^2) (t - t_meal) exp(-(t - t_meal)/tau_m)`` with
 ``C_H`` in grams of CHO, ``V_G = 0.123`` and ``tau_m = 47`` min read literally. The peak, at
 ``t - t_meal = tau_m``, is ``C_H / (V_G tau_m e)``: about 3.2 mg/dl/min for a 50 g meal.
+
+The closed-loop study of Sec. 3.6 (:func:`run_study`, :func:`reproduce`): a 24 h day from the
+steady state with the unannounced meals :data:`GLUCOSE_MEALS`; glucose sampled every 5 min; the
+ESO (r = 2) discretized by FOH; insulin through a ZOH and constrained to u_I >= 0 (controller
+limit ``u_min = -u_I(0)`` in deviation coordinates, so the observer is fed the applied insulin).
+Controllers: the rejection DOBC (3.29), the DOBC (3.30) with r = 0 and r = 2, and the r = 2 run
+without the u_I >= 0 limit (to show the negative lobe that the limit clips after each bolus).
+Insulin u_I is in uU/min (C_l in ml/min times v1 in uU/ml); totals are reported in U.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import json
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 
 from ._base import CaseStudy, build_case
 
-__all__ = ["glucose", "GLUCOSE_PARAMS", "GLUCOSE_MEALS", "meal_appearance"]
+if TYPE_CHECKING:  # pragma: no cover
+    from ..controller import Controller
+    from ..observer import ESO
+    from ..simulate import SimulationResult
+
+__all__ = [
+    "glucose",
+    "GLUCOSE_PARAMS",
+    "GLUCOSE_MEALS",
+    "GLUCOSE_TS",
+    "THESIS_OBSERVER_GAIN",
+    "GlucoseStudy",
+    "controllers",
+    "meal_appearance",
+    "metrics",
+    "observer_gain",
+    "reproduce",
+    "run_study",
+    "study_figure",
+]
 
 #: Table 3.2 (Kanderian et al. 2009, patient 1) plus the target glucose and (3.27)'s constants.
 GLUCOSE_PARAMS = {
@@ -113,3 +145,214 @@ def glucose(**overrides: float) -> CaseStudy:
         "time in minutes",
         tol=1e-12,
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Closed-loop study, Sec. 3.6
+# ---------------------------------------------------------------------------------------------
+
+#: The ESO gain printed in Sec. 3.6.1 (Lemma 3.4.1 with the disk |s| <= 0.5; r = 2, l = 7).
+THESIS_OBSERVER_GAIN = np.array([2.55e-9, -4.34e-9, 1.34e-9, 0.935, 0.497, 0.157,
+                                 0.0255]).reshape(7, 1)
+THESIS_OBSERVER_GAIN.flags.writeable = False
+#: Glucose sampling period (min).
+GLUCOSE_TS = 5.0
+#: One day (min).
+GLUCOSE_HORIZON = 24 * 60.0
+STATE_NAMES = ("v1 (SC insulin)", "v2 (plasma insulin)", "v3 (insulin effect)", "v4 (glucose)")
+#: Admissible glucose for the divergence check (mg/dl): far outside any physiological value.
+GLUCOSE_BOUNDS = (1.0, 2000.0)
+CONTROLLERS = ("rejection", "dobc_r0", "dobc_r2", "dobc_r2_unconstrained")
+OBSERVERS = ("thesis", "lmi")
+_GAMMA, _R = 1e-4, 1.0  # Sec. 3.6.1
+
+
+def observer_gain(eso: ESO, observer: str = "thesis") -> np.ndarray:
+    """The glucose ESO gain: ``"thesis"``, the printed L of Sec. 3.6.1; ``"lmi"``, Lemma 3.4.1
+    with the disk of radius 0.5 through ``dobsym.lmi_observer_gain`` (when available), for the
+    r = 2 DOBC gain K.
+    """
+    from .._validation import check_choice
+
+    check_choice("observer", observer, OBSERVERS)
+    if eso.l != 7 or eso.p != 1:
+        raise ValueError(f"the glucose gains are for the r = 2 ESO (l = 7, p = 1); got {eso!r}")
+    if observer == "thesis":
+        return np.array(THESIS_OBSERVER_GAIN)
+    import dobsym
+
+    if not hasattr(dobsym, "lmi_observer_gain"):
+        raise NotImplementedError("observer='lmi' needs dobsym.lmi_observer_gain (Lemma 3.4.1)")
+    from ..dobc import dobc
+    from ..lmi import Disk  # type: ignore[import-not-found]
+
+    K = dobc(eso.model, _GAMMA, _R, r=2).K
+    res = dobsym.lmi_observer_gain(eso, K, Disk(0, 0.5))
+    return np.array(getattr(res, "L", res))
+
+
+def controllers(case: CaseStudy | None = None, *, observer: str = "thesis",
+                Ts: float = GLUCOSE_TS) -> dict[str, Controller]:
+    """The controllers of Fig. 3.6 on one r = 2 ESO (FOH, period ``Ts`` min).
+
+    ``"rejection"``: (3.29); ``"dobc_r0"``, ``"dobc_r2"``: (3.30) with r = 0 and r = 2
+    (Thm 3.3.1, gamma = 1e-4, R = 1), all limited to u_I >= 0; ``"dobc_r2_unconstrained"``:
+    the r = 2 law without the limit.
+    """
+    from ..controller import controller
+    from ..dobc import dobc, rejection_gain
+    from ..observer import ESO
+
+    case = glucose() if case is None else case
+    model = case.model
+    eso = ESO(model, 2)
+    L = observer_gain(eso, observer)
+    d2 = dobc(model, _GAMMA, _R, r=2)
+    d0 = dobc(model, _GAMMA, _R, r=0)
+    pad = np.zeros((model.m, 2 * model.q))
+    K_rej = np.hstack([d2.Kx, rejection_gain(model, d2.Kx, model.Cz), pad])
+    K_r0 = np.hstack([d0.K, pad])
+    lim = -np.asarray(case.u_op)  # u_I >= 0
+    kw = {"Ts": Ts, "method": "foh"}
+    return {
+        "rejection": controller(K_rej, eso, L, u_min=lim, **kw),
+        "dobc_r0": controller(K_r0, eso, L, u_min=lim, **kw),
+        "dobc_r2": controller(d2, eso, L, u_min=lim, **kw),
+        "dobc_r2_unconstrained": controller(d2, eso, L, **kw),
+    }
+
+
+def metrics(result: SimulationResult) -> dict[str, float]:
+    """Glucose metrics of a run (on the 5-min samples of v4).
+
+    ``peak_glucose``/``min_glucose`` (mg/dl), ``time_in_range_pct`` (70-180 mg/dl, % of the
+    samples), ``time_above_250_min``/``time_below_54_min`` (samples x Ts), ``total_insulin_U``
+    (int u_I dt of the applied insulin, U), ``min_insulin``/``max_insulin`` (uU/min).
+    """
+    G = result.x[:, 3]
+    Ts = result.Ts if result.Ts is not None else float(result.t[1] - result.t[0])
+    horizon = float(result.t[-1])
+    total = result.metrics["int_u[0]"] + float(result.u_op[0]) * horizon  # uU
+    uI = result.u_abs[:, 0]
+    return {
+        "peak_glucose": float(G.max()),
+        "min_glucose": float(G.min()),
+        "time_in_range_pct": float(100.0 * np.mean((G >= 70) & (G <= 180))),
+        "time_above_250_min": float(np.sum(G > 250) * Ts),
+        "time_below_54_min": float(np.sum(G < 54) * Ts),
+        "total_insulin_U": total * 1e-6,
+        "min_insulin": float(uI.min()),
+        "max_insulin": float(uI.max()),
+    }
+
+
+@dataclass(frozen=True, eq=False)
+class GlucoseStudy:
+    """The 24 h day of Sec. 3.6 with the controllers of Fig. 3.6 (``results``, ``metrics``)."""
+
+    observer: str
+    results: Mapping[str, SimulationResult]
+    metrics: Mapping[str, Mapping[str, float]]
+
+
+def run_study(*, observer: str = "thesis", case: CaseStudy | None = None,
+              meals: Sequence[tuple[float, float]] = GLUCOSE_MEALS, integrator: str = "cvodes",
+              rtol: float = 1e-8, atol: float = 1e-10, substeps: int = 10,
+              names: tuple[str, ...] = CONTROLLERS) -> GlucoseStudy:
+    """Simulate the day of Sec. 3.6 (nonlinear model (3.26) from steady state, meals (3.27))."""
+    from ..simulate import simulate
+
+    case = glucose() if case is None else case
+    ctrls = controllers(case, observer=observer)
+    unknown = set(names) - set(ctrls)
+    if unknown:
+        raise ValueError(f"unknown controller(s) {sorted(unknown)}; choose from {CONTROLLERS}")
+    p = case.params
+
+    def d(t: Any) -> Any:
+        return meal_appearance(t, meals, V_G=p["V_G"], tau_m=p["tau_m"])
+
+    results: dict[str, SimulationResult] = {}
+    table: dict[str, Mapping[str, float]] = {}
+    for name in names:
+        res = simulate(case, ctrls[name], t_final=GLUCOSE_HORIZON, exogenous=d,
+                       bounds={3: GLUCOSE_BOUNDS}, state_names=STATE_NAMES, gamma=_GAMMA, R=_R,
+                       integrator=integrator, rtol=rtol, atol=atol, substeps=substeps,
+                       time_unit="min")
+        results[name] = res
+        table[name] = MappingProxyType(metrics(res))
+    return GlucoseStudy(observer, MappingProxyType(results), MappingProxyType(table))
+
+
+_LABELS = {"rejection": "rejection DOBC (3.29)", "dobc_r0": "DOBC (3.30), r = 0",
+           "dobc_r2": "DOBC (3.30), r = 2",
+           "dobc_r2_unconstrained": "DOBC (3.30), r = 2, without u_I >= 0"}
+_COLORS = {"rejection": "k", "dobc_r0": "tab:blue", "dobc_r2": "tab:purple",
+           "dobc_r2_unconstrained": "tab:orange"}
+
+
+def study_figure(study: GlucoseStudy, *, names: Sequence[str] | None = None) -> Any:
+    """Figure 3.6 (with the meal appearance of Fig. 3.5 on top): glucose and insulin."""
+    from matplotlib.figure import Figure
+
+    names = [n for n in study.results if n != "dobc_r2_unconstrained"] if names is None \
+        else list(names)
+    fig = Figure(figsize=(9, 8), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    first = study.results[names[0]]
+    th = first.t / 60.0
+    axes[0].plot(th, first.d[:, 0], color="tab:red")
+    axes[0].set_ylabel("meal appearance d\n[mg/dl/min]")
+    axes[0].set_title("Fig. 3.5: unannounced meals (50, 90, 70 g CHO), (3.27)")
+    for name in names:
+        res = study.results[name]
+        kw = {"color": _COLORS.get(name), "label": _LABELS.get(name, name)}
+        axes[1].plot(res.t / 60.0, res.x[:, 3], **kw)
+        axes[2].step(res.t / 60.0, res.u_abs[:, 0] / 1e3, where="post", **kw)
+    for level, style in ((54, ":"), (70, "--"), (180, "--"), (250, ":")):
+        axes[1].axhline(level, color="gray", ls=style, lw=0.8)
+    axes[1].set_ylabel("glucose v4 [mg/dl]")
+    axes[1].set_title("Fig. 3.6: closed-loop glucose (lines at 54, 70, 180, 250 mg/dl)")
+    axes[2].set_ylabel("insulin u_I\n[10^3 uU/min]")
+    axes[2].set_xlabel("time [h]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[1].legend(loc="best", fontsize="small")
+    fig.suptitle(f"Glucose control, thesis Sec. 3.6 (patient 1, ESO r = 2 FOH at 5 min, "
+                 f"{study.observer} L)")
+    return fig
+
+
+_METRIC_COLS = (("peak_glucose", "peak [mg/dl]"), ("min_glucose", "min [mg/dl]"),
+                ("time_in_range_pct", "70-180 [%]"), ("time_above_250_min", ">250 [min]"),
+                ("time_below_54_min", "<54 [min]"), ("total_insulin_U", "insulin [U]"),
+                ("min_insulin", "min u_I [uU/min]"), ("max_insulin", "max u_I [uU/min]"))
+
+
+def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = None) -> str:
+    """Reproduce Sec. 3.6: Figs. 3.5-3.6 and the metrics table into ``out_dir``.
+
+    Writes ``fig_3_6_glucose.png`` (with Fig. 3.5 on top), ``fig_3_6_r2_without_limit.png``,
+    ``glucose_metrics.md`` and ``glucose_metrics.json``; returns the Markdown table.
+    """
+    from .maglev import markdown_table
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    report = progress if progress is not None else (lambda f, m="": None)
+    report(0.0, "simulating the day")
+    st = run_study()
+    report(0.7, "figures")
+    study_figure(st).savefig(out / "fig_3_6_glucose.png", dpi=110)
+    study_figure(st, names=("dobc_r2", "dobc_r2_unconstrained")).savefig(
+        out / "fig_3_6_r2_without_limit.png", dpi=110)
+    rows = [[_LABELS[n], *[f"{st.metrics[n][k]:.4g}" for k, _ in _METRIC_COLS]]
+            for n in st.results]
+    table = markdown_table(["controller", *[h for _, h in _METRIC_COLS]], rows)
+    text = ("Glucose control, thesis Sec. 3.6 (model (3.26), patient 1, 24 h, meals at 8, 14, "
+            "22 h)\n\n" + table)
+    (out / "glucose_metrics.md").write_text(text + "\n")
+    data = [{"controller": n, **dict(st.metrics[n])} for n in st.results]
+    (out / "glucose_metrics.json").write_text(json.dumps(data, indent=2) + "\n")
+    report(1.0, "done")
+    return text
