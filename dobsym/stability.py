@@ -1,0 +1,943 @@
+"""Closed-loop stability of a DOBC with state-coupled disturbances (thesis Ch. 4, Thm 4.2.1).
+
+When the disturbance of the design model is really a modelling error, ``w = w(x, w~(t))`` depends
+on the state and the law (4.2) ``u = Kx x_hat + K_{w,0} w_hat`` closes a second loop through it.
+With the ESO (3.17a) for r = 0 and ``xi = [x; e_eta]``, ``e_eta = eta - eta_hat`` (4.3), the loop is
+(4.6)
+
+    xi' = Phi_c xi + Gamma_1 w + Gamma_2 w',
+
+    Phi_c = [[A + Bu Kx, Bu E_eta], [0, A_bar - L C_bar]],   E_eta = -[Kx, K_{w,0}],
+    Gamma_1 = [Bu K_{w,0} + Bw; 0],   Gamma_2 = [0; B_bar_f],
+
+and ``w' = dw/dx x' + dw/dw~ w~'`` with ``x' = Delta_xi xi + Delta_w w`` (Annex 1),
+``Delta_xi = [A + Bu Kx, Bu E_eta]``, ``Delta_w = Bu K_{w,0} + Bw`` (the thesis' Delta_f).
+
+Thm 4.2.1 bounds ``V = xi^T P xi`` by the S-procedure on ``|dw/dx x'| <= beta_dx |x'|`` (the LMI
+(4.8), with multiplier tau) and asks the ellipsoid's projection on x to fit in the ball
+``|x| <= rho`` where Assumption 4.1 holds ((4.9), with ``beta_f = beta_w``). Here
+
+* (4.9) is read with the true projection of an ellipsoid onto x: ``P_perp`` is the Schur
+  complement ``P_xx - P_xe P_ee^{-1} P_ex`` and ``lambda`` is its smallest eigenvalue; (4.9) is
+  then the LMI ``P >= (k / rho^2) blkdiag(I_n, 0)``, ``k = (gamma_1 beta_w^2 + gamma_2
+  (beta_dw beta_wdot)^2) / delta``.
+* Every LMI is normalised as in (4.10)-(4.11), ``gamma_1 beta_w^2 + gamma_2 (beta_dw
+  beta_wdot)^2 = delta`` (so k = 1), solved with Clarabel (interior point) in coordinates balanced
+  by a diagonal similarity, and made strict by a relative (Jacobi) margin ``eps``: ``Psi <= eps
+  diag(Psi)``, ``gamma_1, gamma_2, tau >= eps delta / (beta_w^2 + (beta_dw beta_wdot)^2)``.
+* A solution counts as certified only if the matrices rebuilt with numpy from the returned
+  values pass :func:`check_solution` with the margin ``eps / 10``; a solver's "optimal" alone is
+  never taken on trust.
+
+delta_i, which makes (4.8) bilinear, is found by a 1-D search: a log-spaced grid on
+``(0, -2 max Re eig(Phi_c))`` (``Phi_c + delta/2 I`` must be Hurwitz) refined by a bounded
+golden-section search around the best grid point.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from ._validation import as_matrix, check_positive
+from .errors import DesignError, ModelError, SolverError
+from .model import DisturbedModel
+from .observer import ESO, observer_matrix
+
+__all__ = [
+    "ClosedLoop",
+    "CouplingBounds",
+    "CouplingCheck",
+    "EllipsoidSolution",
+    "StabilityCertificate",
+    "check_solution",
+    "certify_coupling",
+    "closed_loop",
+    "instability_threshold",
+    "lmi_matrix",
+    "max_coupling",
+    "stability_certificate",
+]
+
+_MARGIN = 1e-6
+
+
+# --------------------------------------------------------------------------------------------
+# The closed loop (4.6)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoop:
+    """Matrices of the closed loop (4.6) of the law (4.2) with the ESO (3.17a), r = 0.
+
+    Attributes
+    ----------
+    model : DisturbedModel
+        The design model (4.1).
+    eso : ESO
+        The ESO augmentation (r = 0).
+    L : ndarray (n + q, p)
+        ESO gain.
+    Kx : ndarray (m, n)
+    Kw0 : ndarray (m, q)
+        Gains of (4.2).
+    E_eta : ndarray (m, n + q)
+        ``-[Kx, K_{w,0}]`` of (4.5).
+    Phi_c : ndarray (2n + q, 2n + q)
+    Gamma_1, Gamma_2 : ndarray (2n + q, q)
+        The matrices of (4.6).
+    Delta_xi : ndarray (n, 2n + q)
+    Delta_w : ndarray (n, q)
+        ``x' = Delta_xi xi + Delta_w w`` (Thm 4.2.1; the thesis also writes Delta_f for Delta_w).
+    n, q, size : int
+        State, disturbance and ``xi`` sizes (size = 2n + q).
+    """
+
+    model: DisturbedModel
+    eso: ESO
+    L: np.ndarray
+    Kx: np.ndarray
+    Kw0: np.ndarray
+    E_eta: np.ndarray
+    Phi_c: np.ndarray
+    Gamma_1: np.ndarray
+    Gamma_2: np.ndarray
+    Delta_xi: np.ndarray
+    Delta_w: np.ndarray
+    n: int
+    q: int
+    size: int
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of Phi_c: those of A + Bu Kx and of A_bar - L C_bar."""
+        return np.linalg.eigvals(self.Phi_c)
+
+
+def _check_loop_inputs(
+    model: DisturbedModel, Kx: object, Kw0: object, eso: ESO, L: object
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if not isinstance(model, DisturbedModel):
+        raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
+    if not isinstance(eso, ESO):
+        raise TypeError(f"eso must be a dobsym.ESO; got {type(eso).__name__}")
+    if eso.r != 0:
+        raise DesignError(
+            f"Thm 4.2.1 is stated for the ESO with r = 0; got r = {eso.r}. For r > 0 the loop "
+            "would be driven by w', ..., w^(r+1), whose bounds Assumption 4.1 does not give "
+            "(build the ESO with dobsym.ESO(model, 0))"
+        )
+    same = (eso.n, eso.q, eso.m, eso.p) == (model.n, model.q, model.m, model.p) and all(
+        np.array_equal(getattr(eso.model, k), getattr(model, k)) for k in ("A", "Bu", "Bw", "Cy")
+    )
+    if not same:
+        raise ModelError(
+            f"eso was built for another model ({eso!r}); build it with dobsym.ESO(model, 0)"
+        )
+    n, m, q = model.n, model.m, model.q
+    Kx_ = as_matrix("Kx", Kx, rows=m, cols=n, rows_label=f"m = {m}", cols_label=f"n = {n}",
+                    vector="row")
+    Kw_ = as_matrix("Kw0", Kw0, rows=m, cols=q, rows_label=f"m = {m}", cols_label=f"q = {q}",
+                    vector="row")
+    F = observer_matrix(eso, L)
+    return Kx_, Kw_, F
+
+
+def closed_loop(
+    model: DisturbedModel, Kx: object, Kw0: object, eso: ESO, L: object
+) -> ClosedLoop:
+    """Closed-loop matrices (4.6) for ``u = Kx x_hat + K_{w,0} w_hat`` (4.2) and the ESO (3.17a).
+
+    Any gains are accepted (the thesis' example uses the hand-picked Kx = -2, K_{w,0} = -1; a
+    :class:`dobsym.DOBC` passes in as ``design.Kx, design.Kw[0]``).
+
+    Supported: the ESO with r = 0, as in Thm 4.2.1. r > 0 is refused: the estimation error would
+    then be driven by ``w^{(r+1)}`` and the law would feed ``w', ..., w^{(r)}`` into x', whose
+    bounds involve higher derivatives of ``w(x, w~)`` (second partial derivatives, ``x''``) that
+    Assumption 4.1 does not provide, so the S-procedure step of Annex 1 does not carry over
+    without a new assumption.
+
+    Parameters
+    ----------
+    model : DisturbedModel
+        The design model (4.1).
+    Kx : array (m, n)
+    Kw0 : array (m, q)
+        Gains of (4.2).
+    eso : ESO
+        ``dobsym.ESO(model, 0)``.
+    L : array (n + q, p)
+        ESO gain.
+
+    Raises
+    ------
+    ModelError
+        Shapes of Kx, Kw0 that do not match the model, or an ESO of another model.
+    ValueError
+        L of the wrong shape.
+    DesignError
+        An ESO with r > 0.
+
+    Examples
+    --------
+    >>> import dobsym
+    >>> m = dobsym.examples.coupled_scalar().model
+    >>> loop = dobsym.closed_loop(m, -2.0, -1.0, dobsym.ESO(m, 0), [[41.0], [400.0]])
+    >>> loop.Phi_c.tolist()
+    [[-1.0, 2.0, 1.0], [0.0, -40.0, 1.0], [0.0, -400.0, 0.0]]
+    """
+    Kx_, Kw_, F = _check_loop_inputs(model, Kx, Kw0, eso, L)
+    n, q = model.n, model.q
+    E_eta = -np.hstack([Kx_, Kw_])
+    Acl = model.A + model.Bu @ Kx_
+    Phi_c = np.block([[Acl, model.Bu @ E_eta], [np.zeros((n + q, n)), F]])
+    Delta_w = model.Bu @ Kw_ + model.Bw
+    Gamma_1 = np.vstack([Delta_w, np.zeros((n + q, q))])
+    Gamma_2 = np.vstack([np.zeros((n, q)), eso.Bw])
+    Delta_xi = Phi_c[:n, :].copy()
+    L_ = as_matrix("L", L, rows=eso.l, cols=eso.p, error=ValueError)
+    arrays = (L_, Kx_, Kw_, E_eta, Phi_c, Gamma_1, Gamma_2, Delta_xi, Delta_w)
+    for a in arrays:
+        a.flags.writeable = False
+    return ClosedLoop(model, eso, *arrays, n=n, q=q, size=2 * n + q)
+
+
+# --------------------------------------------------------------------------------------------
+# Bounds of Assumption 4.1 and the LMI (4.8)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CouplingBounds:
+    """The bounds of Assumption 4.1, valid for ``|x| <= rho``.
+
+    ``|w| <= beta_w``, ``|w~'| <= beta_wdot``, ``|dw/dx| <= beta_dx``, ``|dw/dw~| <= beta_dw``
+    (beta_w is the thesis' beta_f of (4.9)). All must be finite and >= 0, and ``beta_w`` or
+    ``beta_dw * beta_wdot`` must be > 0 (otherwise w = 0 and there is nothing to bound).
+    """
+
+    beta_w: float
+    beta_wdot: float
+    beta_dx: float
+    beta_dw: float
+
+    def __post_init__(self) -> None:
+        for name in ("beta_w", "beta_wdot", "beta_dx", "beta_dw"):
+            v = check_positive(name, getattr(self, name), allow_zero=True)
+            object.__setattr__(self, name, v)
+        if self.beta_w == 0 and self.beta_dw * self.beta_wdot == 0:
+            raise ValueError(
+                "beta_w and beta_dw * beta_wdot are both 0: the disturbance is zero and Thm "
+                "4.2.1 reduces to Phi_c being Hurwitz"
+            )
+
+    @property
+    def alpha_2(self) -> float:
+        """Bound ``beta_dw beta_wdot`` of ``g_2 = dw/dw~ w~'`` in Lemma 4.2.1."""
+        return self.beta_dw * self.beta_wdot
+
+
+def lmi_matrix(
+    loop: ClosedLoop,
+    bounds: CouplingBounds,
+    P: object,
+    delta: float,
+    tau: float,
+    gamma_1: float,
+    gamma_2: float,
+) -> np.ndarray:
+    """The matrix Psi_iss of the LMI (4.8), assembled with numpy for given values.
+
+    Block rows/columns: ``xi`` (2n + q), ``w`` (q), ``dw/dx x'`` (q), ``dw/dw~ w~'`` (q).
+
+    Raises
+    ------
+    ModelError
+        If P is not (2n + q) x (2n + q).
+    """
+    if not isinstance(loop, ClosedLoop):
+        raise TypeError(f"loop must be a ClosedLoop (dobsym.closed_loop); got {type(loop)}")
+    N, q = loop.size, loop.q
+    P_ = as_matrix("P", P, rows=N, cols=N, rows_label=f"2n + q = {N}",
+                   cols_label=f"2n + q = {N}")
+    b2 = bounds.beta_dx**2
+    Dx, Dw = loop.Delta_xi, loop.Delta_w
+    Iq = np.eye(q)
+    Z = np.zeros((q, q))
+    psi = P_ @ loop.Phi_c + loop.Phi_c.T @ P_ + delta * P_ + tau * b2 * Dx.T @ Dx
+    c12 = P_ @ loop.Gamma_1 + tau * b2 * Dx.T @ Dw
+    PG2 = P_ @ loop.Gamma_2
+    M = np.block([
+        [psi, c12, PG2, PG2],
+        [c12.T, -gamma_1 * Iq + tau * b2 * Dw.T @ Dw, Z, Z],
+        [PG2.T, Z, -tau * Iq, Z],
+        [PG2.T, Z, Z, -gamma_2 * Iq],
+    ])
+    return 0.5 * (M + M.T)
+
+
+def _jacobi_max_eig(M: np.ndarray) -> float:
+    """Largest eigenvalue of ``D M D``, ``D = diag(|M_ii|)^{-1/2}``: a scale-free definiteness
+    measure (invariant under diagonal changes of coordinates); +inf if a diagonal entry is 0."""
+    d = np.abs(np.diag(M))
+    if np.any(d <= 0):
+        return math.inf
+    s = 1.0 / np.sqrt(d)
+    return float(np.linalg.eigvalsh(M * s[:, None] * s[None, :])[-1])
+
+
+def _schur_x(P: np.ndarray, n: int) -> np.ndarray:
+    """``P_xx - P_xe P_ee^{-1} P_ex`` (the projection of ``xi^T P xi <= k`` on x), by a solve."""
+    Pee = P[n:, n:]
+    S = P[:n, :n] - P[:n, n:] @ scipy.linalg.solve(Pee, P[n:, :n], assume_a="pos")
+    return 0.5 * (S + S.T)
+
+
+@dataclass(frozen=True, eq=False)
+class EllipsoidSolution:
+    """One solution ``{P_i, delta_i, tau_i, gamma_1i, gamma_2i}`` of (4.8)-(4.9) and its checks.
+
+    Attributes
+    ----------
+    P, delta, tau, gamma_1, gamma_2
+        The values returned by the solver (P in the original xi coordinates).
+    level : float
+        ``k_i = (gamma_1 beta_w^2 + gamma_2 (beta_dw beta_wdot)^2) / delta`` (1 up to rounding).
+    shape : ndarray (2n + q, 2n + q)
+        ``E_i = {xi | xi^T shape xi <= 1}``, ``shape = P / k_i``.
+    P_perp : ndarray (n, n)
+        Schur complement of P on x; ``shape_x = P_perp / k_i`` gives the projection
+        ``E_i^perp = {x | x^T shape_x x <= 1}``.
+    shape_x : ndarray (n, n)
+    radius_x : float
+        Left-hand side of (4.9): ``sqrt(k_i / lambda_min(P_perp))``, the radius of the smallest
+        ball around the origin containing E_i^perp.
+    radius : float
+        ``sqrt(k_i / lambda_min(P))`` of (4.10), the radius of the sphere containing E_i.
+    lmi_margin : float
+        ``-lambda_max(D Psi D)`` of the rebuilt LMI matrix (4.8), D its Jacobi scaling (> 0:
+        strictly feasible).
+    lmi_max_eig : float
+        ``lambda_max(Psi)`` unscaled, for reference.
+    lmi_certified, in_ball, certified : bool
+        (4.8) passes the re-check with the strict margin; (4.9) holds strictly; both.
+    status : str
+        Clarabel's status (through cvxpy) of the solve that produced these values.
+    """
+
+    P: np.ndarray
+    delta: float
+    tau: float
+    gamma_1: float
+    gamma_2: float
+    level: float
+    shape: np.ndarray
+    P_perp: np.ndarray
+    shape_x: np.ndarray
+    radius_x: float
+    radius: float
+    lmi_margin: float
+    lmi_max_eig: float
+    lmi_certified: bool
+    in_ball: bool
+    certified: bool
+    status: str
+
+    def value(self, xi: object) -> np.ndarray:
+        """``xi^T shape xi`` (<= 1 inside E_i) for one point (2n + q,) or time-major rows."""
+        X = np.atleast_2d(np.asarray(xi, dtype=float))
+        if X.shape[-1] != self.shape.shape[0]:
+            raise ModelError(f"xi must have {self.shape.shape[0]} columns (2n + q); got shape "
+                             f"{np.shape(xi)}")
+        v = np.einsum("ti,ij,tj->t", X, self.shape, X)
+        return v if np.ndim(xi) == 2 else v[0]
+
+    def boundary_point(self, direction: object) -> np.ndarray:
+        """The point of the boundary of E_i along ``direction`` (a nonzero (2n + q,) vector)."""
+        d = np.asarray(direction, dtype=float).reshape(-1)
+        if d.shape != (self.shape.shape[0],) or not np.any(d):
+            raise ModelError(f"direction must be a nonzero vector of length "
+                             f"{self.shape.shape[0]} (2n + q); got {direction!r}")
+        return d / math.sqrt(float(d @ self.shape @ d))
+
+
+def check_solution(
+    loop: ClosedLoop,
+    bounds: CouplingBounds,
+    P: object,
+    delta: float,
+    tau: float,
+    gamma_1: float,
+    gamma_2: float,
+    *,
+    rho: float,
+    margin: float = _MARGIN / 10,
+    status: str = "given",
+) -> EllipsoidSolution:
+    """Numerical re-check of (4.8)-(4.9) for given values (Thm 4.2.1), independent of any solver.
+
+    (4.8) is certified if ``P`` is positive definite and ``Psi`` of :func:`lmi_matrix` is
+    negative definite with the relative margin: ``lambda_max(D Psi D) <= -margin`` and
+    ``lambda_min(D_P P D_P) >= margin`` (Jacobi scalings), ``delta > 0``, ``tau > 0``,
+    ``gamma_1, gamma_2 >= 0``. (4.9) is certified if ``radius_x <= rho (1 - margin)``.
+    """
+    rho_ = check_positive("rho", rho)
+    if not isinstance(bounds, CouplingBounds):
+        raise TypeError(f"bounds must be a CouplingBounds; got {type(bounds).__name__}")
+    Psi = lmi_matrix(loop, bounds, P, delta, tau, gamma_1, gamma_2)
+    P_ = np.asarray(P, dtype=float)
+    P_ = 0.5 * (P_ + P_.T)
+    n = loop.n
+    lmi_max = float(np.linalg.eigvalsh(Psi)[-1])
+    jac = _jacobi_max_eig(Psi)
+    p_ok = -_jacobi_max_eig(-P_) >= margin
+    scalars_ok = delta > 0 and tau > 0 and gamma_1 >= 0 and gamma_2 >= 0
+    lmi_ok = bool(p_ok and scalars_ok and jac <= -margin)
+    level = (gamma_1 * bounds.beta_w**2 + gamma_2 * bounds.alpha_2**2) / delta
+    if p_ok and level > 0:
+        Pp = _schur_x(P_, n)
+        lam_x = float(np.linalg.eigvalsh(Pp)[0])
+        lam = float(np.linalg.eigvalsh(P_)[0])
+        radius_x = math.sqrt(level / lam_x) if lam_x > 0 else math.inf
+        radius = math.sqrt(level / lam) if lam > 0 else math.inf
+        shape, shape_x = P_ / level, Pp / level
+    else:
+        Pp = np.full((n, n), np.nan)
+        radius_x = radius = math.inf
+        shape = np.full_like(P_, np.nan)
+        shape_x = Pp.copy()
+    in_ball = bool(radius_x <= rho_ * (1 - margin))
+    for a in (P_, shape, Pp, shape_x):
+        a.flags.writeable = False
+    return EllipsoidSolution(
+        P=P_, delta=float(delta), tau=float(tau), gamma_1=float(gamma_1),
+        gamma_2=float(gamma_2), level=float(level), shape=shape, P_perp=Pp, shape_x=shape_x,
+        radius_x=radius_x, radius=radius, lmi_margin=-jac, lmi_max_eig=lmi_max,
+        lmi_certified=lmi_ok, in_ball=in_ball, certified=bool(lmi_ok and in_ball),
+        status=status,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The LMI solves (4.10), (4.11) with Clarabel
+# --------------------------------------------------------------------------------------------
+
+_OBJECTIVES = ("attractive", "initial", "ball")
+
+
+def _balancing(loop: ClosedLoop) -> np.ndarray:
+    """Diagonal T (powers of 2) balancing Phi_c; the LMIs are solved for ``T P T``."""
+    _, (scale, _) = scipy.linalg.matrix_balance(loop.Phi_c, permute=False, separate=True)
+    return np.asarray(scale, dtype=float)
+
+
+def _delta_sup(loop: ClosedLoop) -> float:
+    """delta must satisfy delta < -2 max Re eig(Phi_c) for psi_iss < 0 to be possible."""
+    return float(-2.0 * np.max(np.linalg.eigvals(loop.Phi_c).real))
+
+
+class _LMIProblem:
+    """(4.8) with an objective as one cvxpy problem, compiled once and re-solved for each delta
+    and each set of bounds (cvxpy parameters, DPP).
+
+    objective "attractive": (4.10), max alpha with P >= alpha I.
+    objective "initial": (4.11) read convexly, min t with P <= t I and (4.9) imposed as an LMI.
+    objective "ball": max mu with P >= mu blkdiag(I_n, 0) (mu = lambda_min(P_perp) for k = 1).
+    The variables are ``T P T`` for the balancing T of Phi_c (better conditioned for Clarabel).
+    """
+
+    def __init__(self, loop: ClosedLoop, *, objective: str, rho: float, eps: float) -> None:
+        import cvxpy as cp
+
+        self.loop, self.objective, self.rho, self.eps = loop, objective, rho, eps
+        N, n, q = loop.size, loop.n, loop.q
+        s = _balancing(loop)
+        self.s = s
+        Phi = loop.Phi_c * (1.0 / s)[:, None] * s[None, :]
+        G1 = loop.Gamma_1 / s[:, None]
+        G2 = loop.Gamma_2 / s[:, None]
+        Dx = loop.Delta_xi * s[None, :]
+        Dw = loop.Delta_w
+        self.delta = cp.Parameter(nonneg=True)
+        self.b2 = cp.Parameter(nonneg=True)
+        self.c_w = cp.Parameter(nonneg=True)
+        self.c_2 = cp.Parameter(nonneg=True)
+        self.floor_1 = cp.Parameter(nonneg=True)
+        self.floor_2 = cp.Parameter(nonneg=True)
+        self.floor_t = cp.Parameter(nonneg=True)
+        P = self.P = cp.Variable((N, N), symmetric=True)
+        tau = self.tau = cp.Variable(nonneg=True)
+        g1 = self.g1 = cp.Variable(nonneg=True)
+        g2 = self.g2 = cp.Variable(nonneg=True)
+        v = self.v = cp.Variable()
+        Iq, Zq = np.eye(q), np.zeros((q, q))
+        psi = P @ Phi + Phi.T @ P + self.delta * P + tau * (self.b2 * (Dx.T @ Dx))
+        c12 = P @ G1 + tau * (self.b2 * (Dx.T @ Dw))
+        PG2 = P @ G2
+        Psi = cp.bmat([
+            [psi, c12, PG2, PG2],
+            [c12.T, -g1 * Iq + tau * (self.b2 * (Dw.T @ Dw)), Zq, Zq],
+            [PG2.T, Zq, -tau * Iq, Zq],
+            [PG2.T, Zq, Zq, -g2 * Iq],
+        ])
+        Psi = 0.5 * (Psi + Psi.T)
+        S2 = np.diag(s**2)
+        Ex = np.zeros((N, N))
+        Ex[:n, :n] = np.diag(s[:n] ** 2)
+        cons = [
+            Psi - eps * cp.diag(cp.diag(Psi)) << 0,
+            P - eps * cp.diag(cp.diag(P)) >> 0,
+            g1 * self.c_w + g2 * self.c_2 == self.delta,
+            tau >= self.floor_t,
+            g1 >= self.floor_1,
+            g2 >= self.floor_2,
+        ]
+        if objective == "attractive":
+            cons.append(P >> v * S2)
+            self.prob = cp.Problem(cp.Maximize(v), cons)
+        elif objective == "initial":
+            cons += [P << v * S2, P >> (1 + 2 * eps) / rho**2 * Ex]
+            self.prob = cp.Problem(cp.Minimize(v), cons)
+        else:
+            cons.append(P >> v * Ex)
+            self.prob = cp.Problem(cp.Maximize(v), cons)
+
+    def solve(
+        self, bounds: CouplingBounds, delta: float
+    ) -> tuple[EllipsoidSolution | None, float, str]:
+        """Solve for a fixed delta; return (re-checked solution, objective value, status)."""
+        import cvxpy as cp
+
+        c_w, c_2 = bounds.beta_w**2, bounds.alpha_2**2
+        floor = self.eps * delta / (c_w + c_2)
+        self.delta.value = delta
+        self.b2.value = bounds.beta_dx**2
+        self.c_w.value, self.c_2.value = c_w, c_2
+        self.floor_t.value = floor
+        self.floor_1.value = floor if c_w > 0 else 0.0
+        self.floor_2.value = floor if c_2 > 0 else 0.0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                self.prob.solve(solver="CLARABEL")
+            except cp.error.SolverError:
+                return None, math.nan, "solver_error"
+        status = str(self.prob.status)
+        if self.P.value is None or status not in ("optimal", "optimal_inaccurate"):
+            return None, math.nan, status
+        s = self.s
+        P_orig = self.P.value / s[:, None] / s[None, :]
+        sol = check_solution(self.loop, bounds, P_orig, delta, float(self.tau.value),
+                             float(self.g1.value), float(self.g2.value), rho=self.rho,
+                             margin=self.eps / 10, status=status)
+        return sol, float(self.v.value), status
+
+
+def _delta_grid(loop: ClosedLoop, deltas: Sequence[float] | None) -> np.ndarray:
+    if deltas is not None:
+        d = np.asarray(deltas, dtype=float).reshape(-1)
+        if d.size == 0 or not np.all(np.isfinite(d)) or np.any(d <= 0):
+            raise ValueError(f"deltas must be a non-empty sequence of finite values > 0; got "
+                             f"{deltas!r}")
+        return np.sort(d)
+    sup = _delta_sup(loop)
+    return sup * np.geomspace(1e-3, 0.98, 15)
+
+
+def _search_delta(
+    loop: ClosedLoop,
+    bounds: CouplingBounds,
+    *,
+    objective: str,
+    rho: float,
+    eps: float,
+    grid: np.ndarray,
+    refine: bool,
+    accept: Callable[[EllipsoidSolution, float], bool] | None = None,
+) -> tuple[EllipsoidSolution | None, list[str]]:
+    """1-D search on delta: the grid, then a bounded golden-section refinement (log delta)."""
+    sign = -1.0 if objective == "initial" else 1.0  # maximise sign * objective
+    best: tuple[float, EllipsoidSolution] | None = None
+    statuses: list[str] = []
+    cache: dict[float, float] = {}
+    problem = _LMIProblem(loop, objective=objective, rho=rho, eps=eps)
+
+    def merit(d: float) -> float:
+        nonlocal best
+        if d in cache:
+            return cache[d]
+        sol, val, st = problem.solve(bounds, d)
+        statuses.append(st)
+        ok = sol is not None and sol.lmi_certified and (objective != "initial" or sol.in_ball)
+        m = sign * val if ok else -math.inf
+        cache[d] = m
+        if ok and (best is None or m > best[0]):
+            best = (m, sol)
+        return m
+
+    values = []
+    for d in grid:
+        values.append(merit(float(d)))
+        if accept is not None and best is not None and accept(best[1], best[0]):
+            return best[1], statuses
+    if refine and best is not None and len(grid) >= 2:
+        i = int(np.argmax(values))
+        lo = math.log(grid[max(i - 1, 0)])
+        hi = math.log(grid[min(i + 1, len(grid) - 1)])
+        if hi > lo:
+            scipy.optimize.minimize_scalar(
+                lambda ld: -merit(math.exp(ld)) if math.isfinite(merit(math.exp(ld))) else 1e300,
+                bounds=(lo, hi), method="bounded", options={"xatol": 2e-3, "maxiter": 25},
+            )
+    return (best[1] if best is not None else None), statuses
+
+
+@dataclass(frozen=True, eq=False)
+class StabilityCertificate:
+    """Result of :func:`stability_certificate` (Thm 4.2.1 with the optimisations (4.10)-(4.11)).
+
+    Attributes
+    ----------
+    loop : ClosedLoop
+    bounds : CouplingBounds
+    rho : float
+        Radius of the ball B_r of Assumption 4.1.
+    attractive : EllipsoidSolution or None
+        ``i = inf``: the smallest attractive ellipsoid found by (4.10) (None if (4.8) has no
+        certified solution).
+    initial : EllipsoidSolution or None
+        ``i = 0``: the largest initial ellipsoid found by (4.11) (None if (4.8)-(4.9) have no
+        certified solution).
+    feasible : bool
+        Both solutions pass the numerical re-check of (4.8) and (4.9): every trajectory from
+        E_0 keeps x in B_r and approaches E_inf^perp with decay rate delta_inf / 2.
+    status : str
+        ``"certified"``, ``"ball_violated"`` ((4.8) holds but no E_inf with (4.9)),
+        ``"infeasible"`` (no certified solution of (4.8)-(4.9)).
+    message : str
+        Plain-language explanation.
+    solver_status : tuple of str
+        Every Clarabel status met during the delta searches (for diagnosis).
+    """
+
+    loop: ClosedLoop
+    bounds: CouplingBounds
+    rho: float
+    attractive: EllipsoidSolution | None
+    initial: EllipsoidSolution | None
+    feasible: bool
+    status: str
+    message: str
+    solver_status: tuple[str, ...]
+
+    @property
+    def P_inf(self) -> np.ndarray | None:
+        return None if self.attractive is None else self.attractive.P
+
+    @property
+    def P_0(self) -> np.ndarray | None:
+        return None if self.initial is None else self.initial.P
+
+
+def _check_common(loop: object, bounds: object, rho: object, margin: object) -> tuple[float, float]:
+    if not isinstance(loop, ClosedLoop):
+        raise TypeError(f"loop must be a ClosedLoop (dobsym.closed_loop); got "
+                        f"{type(loop).__name__}")
+    if not isinstance(bounds, CouplingBounds):
+        raise TypeError(f"bounds must be a dobsym.CouplingBounds; got {type(bounds).__name__}")
+    rho_ = check_positive("rho", rho)
+    eps = check_positive("margin", margin)
+    if eps >= 1e-2:
+        raise ValueError(f"margin must be in (0, 1e-2); got {margin!r}")
+    return rho_, eps
+
+
+def _fixed_delta(name: str, value: object) -> np.ndarray | None:
+    if value is None:
+        return None
+    return np.array([check_positive(name, value)])
+
+
+def stability_certificate(
+    loop: ClosedLoop,
+    bounds: CouplingBounds,
+    *,
+    rho: float,
+    delta_inf: float | None = None,
+    delta_0: float | None = None,
+    deltas: Sequence[float] | None = None,
+    margin: float = _MARGIN,
+) -> StabilityCertificate:
+    """Certificate of Thm 4.2.1: solve (4.8)-(4.9) with (4.10) for E_inf and (4.11) for E_0.
+
+    (4.10): maximise alpha with ``P_inf >= alpha I``, ``Psi_iss^inf <= 0`` and ``gamma_1
+    beta_w^2 + gamma_2 (beta_dw beta_wdot)^2 = delta`` (E_inf = {xi^T P_inf xi <= 1} lies in the
+    sphere of radius 1/sqrt(alpha)). (4.11) is read as its convex core: for the same
+    normalisation, minimise ``lambda_max(P_0)`` (the largest ball inside E_0) subject to (4.8)
+    and to (4.9) imposed as the LMI ``P_0 >= blkdiag(I_n, 0) / rho^2``; the thesis instead sweeps
+    alpha in ``P_0 = alpha P, I < P < gamma I`` until (4.9) is tight. delta_i is fixed if given,
+    else searched (grid ``deltas`` or the default log grid on ``(0, -2 max Re eig Phi_c)``, then
+    golden-section refinement).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        From :func:`closed_loop`.
+    bounds : CouplingBounds
+        Assumption 4.1.
+    rho : float
+        Radius of B_r (> 0).
+    delta_inf, delta_0 : float, optional
+        Fix delta for (4.10) / (4.11) instead of searching it.
+    deltas : sequence of float, optional
+        The grid of the delta search.
+    margin : float
+        Relative strictness eps imposed on the LMIs; solutions are re-checked with eps / 10.
+
+    Returns
+    -------
+    StabilityCertificate
+        Infeasibility is a result (``feasible=False``, ``status``), not an exception.
+
+    Raises
+    ------
+    SolverError
+        If Clarabel failed on every solve (no solve ended optimal or infeasible).
+    ValueError, TypeError
+        Bad rho, margin, deltas, or arguments of the wrong type.
+    """
+    rho_, eps = _check_common(loop, bounds, rho, margin)
+    fixed_inf = _fixed_delta("delta_inf", delta_inf)
+    fixed_0 = _fixed_delta("delta_0", delta_0)
+    grid = _delta_grid(loop, deltas)
+    sup = _delta_sup(loop)
+    if sup <= 0:
+        return StabilityCertificate(
+            loop, bounds, rho_, None, None, False, "infeasible",
+            f"Phi_c is not Hurwitz (max Re eig = {-sup / 2:.6g}): A + Bu Kx and A_bar - L C_bar "
+            "must be Hurwitz for (4.8) to have a solution", (),
+        )
+    att, st1 = _search_delta(loop, bounds, objective="attractive", rho=rho_, eps=eps,
+                             grid=fixed_inf if fixed_inf is not None else grid,
+                             refine=fixed_inf is None)
+    ini, st0 = _search_delta(loop, bounds, objective="initial", rho=rho_, eps=eps,
+                             grid=fixed_0 if fixed_0 is not None else grid,
+                             refine=fixed_0 is None)
+    statuses = tuple(st1 + st0)
+    if att is None and ini is None and not any(
+        st in ("optimal", "optimal_inaccurate", "infeasible", "infeasible_inaccurate")
+        for st in statuses
+    ):
+        raise SolverError(
+            f"Clarabel failed on every solve of (4.8) (statuses: {sorted(set(statuses))})",
+            status=statuses,
+        )
+    if ini is not None and ini.certified and (att is None or not att.certified):
+        # E_0 itself satisfies (4.8)-(4.9): it is also a valid (if larger) attractive set.
+        att = ini
+    feasible = att is not None and ini is not None and att.certified and ini.certified
+    if feasible:
+        status, msg = "certified", (
+            f"(4.8)-(4.9) hold: trajectories from E_0 keep |x| <= {rho_:g} and approach "
+            f"E_inf^perp (|x| <= {att.radius_x:.4g}) with decay rate {att.delta / 2:.4g}")
+    elif att is not None and att.lmi_certified and ini is None:
+        status, msg = "ball_violated", (
+            "(4.8) holds but no solution also satisfies (4.9): the ellipsoids do not fit in "
+            f"B_r (rho = {rho_:g}); the smallest E_inf^perp found has radius "
+            f"{att.radius_x:.4g}")
+    else:
+        status, msg = "infeasible", (
+            "no solution of (4.8)-(4.9) passed the numerical re-check: stability cannot be "
+            "certified for these bounds")
+    return StabilityCertificate(loop, bounds, rho_, att, ini, bool(feasible), status, msg,
+                                statuses)
+
+
+# --------------------------------------------------------------------------------------------
+# The coupling limit (Sec. 4.4.2) and the true instability threshold
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class CouplingCheck:
+    """Whether one coupling level is certified by Thm 4.2.1 (see :func:`certify_coupling`).
+
+    Attributes
+    ----------
+    certified : bool
+        Some delta gives a solution of (4.8) (and of (4.9) if ``ball_condition``) that passes
+        :func:`check_solution`.
+    delta : float
+        The delta of that solution (nan if none).
+    solution : EllipsoidSolution or None
+        The solution (its ``radius_x`` is the left-hand side of (4.9)).
+    ball_condition : bool
+        Whether (4.9) was required.
+    solver_status : tuple of str
+    """
+
+    certified: bool
+    delta: float
+    solution: EllipsoidSolution | None
+    ball_condition: bool
+    solver_status: tuple[str, ...]
+
+
+def certify_coupling(
+    loop: ClosedLoop,
+    bounds: CouplingBounds,
+    *,
+    rho: float,
+    ball_condition: bool = True,
+    deltas: Sequence[float] | None = None,
+    margin: float = _MARGIN,
+) -> CouplingCheck:
+    """Is there one solution of (4.8)-(4.9) (Thm 4.2.1) for these bounds?
+
+    One solution serves as both i = 0 and i = inf. For each delta of the grid, maximise
+    ``mu = lambda_min(P_perp)`` (k = 1) under (4.8); certified as soon as a re-checked solution
+    has ``radius_x < rho`` (or, with ``ball_condition=False``, as soon as (4.8) alone passes the
+    re-check); with (4.9), if the grid finds none, the best delta is refined by golden section.
+    Solver failures count as "not certified".
+    """
+    rho_, eps = _check_common(loop, bounds, rho, margin)
+    grid = _delta_grid(loop, deltas)
+    if _delta_sup(loop) <= 0:
+        return CouplingCheck(False, math.nan, None, bool(ball_condition), ())
+
+    def accept(sol: EllipsoidSolution, _m: float) -> bool:
+        return sol.certified if ball_condition else sol.lmi_certified
+
+    sol, statuses = _search_delta(loop, bounds, objective="ball", rho=rho_, eps=eps, grid=grid,
+                                  refine=bool(ball_condition), accept=accept)
+    ok = sol is not None and accept(sol, 0.0)
+    return CouplingCheck(bool(ok), sol.delta if ok else math.nan, sol if ok else None,
+                         bool(ball_condition), tuple(statuses))
+
+
+def _check_bracket(bracket: object) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in bracket)  # type: ignore[union-attr]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"bracket must be a pair (lo, hi) of numbers; got {bracket!r}") from exc
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"bracket must satisfy lo < hi (finite); got {bracket!r}")
+    return lo, hi
+
+
+def max_coupling(
+    loop: ClosedLoop,
+    bounds_of: Callable[[float], CouplingBounds],
+    *,
+    rho: float,
+    bracket: tuple[float, float],
+    ball_condition: bool = True,
+    tol: float = 1e-3,
+    deltas: Sequence[float] | None = None,
+    margin: float = _MARGIN,
+) -> float:
+    """Largest coupling level beta certified by Thm 4.2.1, by bisection on ``bounds_of(beta)``.
+
+    ``bounds_of(beta)`` returns the :class:`CouplingBounds` of level beta (Sec. 4.4: beta_w =
+    beta + 1, beta_dx = beta). Each level is tested with :func:`certify_coupling`; the returned
+    value is the largest level found certified, within ``tol`` of the first uncertified one.
+    Use ``certify_coupling(loop, bounds_of(beta_lim), ...)`` for the delta that reaches it.
+
+    Raises
+    ------
+    ValueError
+        If the lower end of the bracket is not certified or the upper end is (the bracket does
+        not contain the transition), or for a bad bracket / tol.
+    """
+    lo, hi = _check_bracket(bracket)
+    tol_ = check_positive("tol", tol)
+    if not callable(bounds_of):
+        raise TypeError("bounds_of must be a callable beta -> CouplingBounds")
+
+    def certified(beta: float) -> bool:
+        b = bounds_of(beta)
+        return certify_coupling(loop, b, rho=rho, ball_condition=ball_condition, deltas=deltas,
+                                margin=margin).certified
+
+    if not certified(lo):
+        raise ValueError(f"the bracket does not contain the transition: beta = {lo:g} (lower "
+                         "end) is not certified; lower it")
+    if certified(hi):
+        raise ValueError(f"the bracket does not contain the transition: beta = {hi:g} (upper "
+                         "end) is still certified; raise it")
+    while hi - lo > tol_:
+        mid = 0.5 * (lo + hi)
+        if certified(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _assembled_loop(model: DisturbedModel, Kx: np.ndarray, Kw: np.ndarray, eso: ESO,
+                    F: np.ndarray, L: np.ndarray, A_true: np.ndarray) -> np.ndarray:
+    """State matrix of [x; eta_hat] for the true plant x' = A_true x + Bu u + Bw w~ (w~ = 0)."""
+    Kbar = np.hstack([Kx, Kw])
+    return np.block([
+        [A_true, model.Bu @ Kbar],
+        [L @ model.Cy, F + eso.Bu @ Kbar],
+    ])
+
+
+def instability_threshold(
+    model: DisturbedModel,
+    Kx: object,
+    Kw0: object,
+    eso: ESO,
+    L: object,
+    delta_A: object,
+    *,
+    bracket: tuple[float, float],
+    samples: int = 200,
+) -> float:
+    """Smallest beta at which the true loop with ``x' = (A + beta delta_A) x + Bu u + Bw w~``
+    loses stability (Sec. 4.4.2), from the eigenvalues of the assembled loop.
+
+    The loop state is ``[x; eta_hat]`` with the law (4.2) and the ESO (3.17a) (r = 0); its
+    spectral abscissa is sampled at ``samples`` points of the bracket and the first sign change
+    is refined with Brent's method (a loss of stability shorter than the sampling step could be
+    missed).
+
+    Raises
+    ------
+    ValueError
+        If the loop is already unstable at ``bracket[0]`` or stays stable on the whole bracket.
+    ModelError
+        delta_A of the wrong shape (must be n x n), gains of the wrong shape.
+    """
+    Kx_, Kw_, F = _check_loop_inputs(model, Kx, Kw0, eso, L)
+    n = model.n
+    dA = as_matrix("delta_A", delta_A, rows=n, cols=n, rows_label=f"n = {n}",
+                   cols_label=f"n = {n}")
+    L_ = as_matrix("L", L, rows=eso.l, cols=eso.p, error=ValueError)
+    lo, hi = _check_bracket(bracket)
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
+        raise ValueError(f"samples must be an integer >= 2; got {samples!r}")
+
+    def abscissa(beta: float) -> float:
+        M = _assembled_loop(model, Kx_, Kw_, eso, F, L_, model.A + beta * dA)
+        return float(np.max(np.linalg.eigvals(M).real))
+
+    betas = np.linspace(lo, hi, samples)
+    if abscissa(lo) >= 0:
+        raise ValueError(f"the bracket does not contain the transition: the loop is already "
+                         f"unstable at beta = {lo:g} (max Re eig = {abscissa(lo):.4g})")
+    prev = lo
+    for b in betas[1:]:
+        if abscissa(float(b)) >= 0:
+            return float(scipy.optimize.brentq(abscissa, prev, float(b), xtol=1e-12))
+        prev = float(b)
+    raise ValueError(f"the bracket does not contain the transition: the loop is stable on the "
+                     f"whole bracket [{lo:g}, {hi:g}]")
