@@ -29,6 +29,19 @@ from .preview import (
     preview_law,
 )
 from .simulate import SimulationDiverged, SimulationResult, simulate
+from .stability import (
+    ClosedLoop,
+    CouplingBounds,
+    CouplingCheck,
+    EllipsoidSolution,
+    StabilityCertificate,
+    certify_coupling,
+    check_solution,
+    closed_loop,
+    instability_threshold,
+    max_coupling,
+    stability_certificate,
+)
 
 __version__ = "0.1.0"
 
@@ -67,4 +80,15 @@ __all__ = [
     "SimulationDiverged",
     "SimulationResult",
     "simulate",
+    "ClosedLoop",
+    "CouplingBounds",
+    "CouplingCheck",
+    "EllipsoidSolution",
+    "StabilityCertificate",
+    "certify_coupling",
+    "check_solution",
+    "closed_loop",
+    "instability_threshold",
+    "max_coupling",
+    "stability_certificate",
 ]
