@@ -213,11 +213,16 @@ def _rule(H: float, lam_max: float, *, panels: int = 200) -> tuple[np.ndarray, n
 
 
 def _mu(kernel: _Kernel, H: float) -> float:
-    """mu = int_0^H ||e^{Acl^T s} S Bw||_2 ds of (3.16) by composite Gauss-Legendre."""
+    """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16) by composite Gauss-Legendre on [0, H].
+
+    The tail beyond H is at most ||e^{Acl^T H}|| mu, hence the factor 1 / (1 - ||e^{Acl^T H}||);
+    the extra 1e-12 covers the rounding of the quadrature (the bound can be attained).
+    """
     nodes, weights = _rule(H, kernel.lam_max)
     K = kernel.at(nodes)
     norms = np.linalg.norm(K, ord=2, axis=(1, 2))
-    return float(weights @ norms)
+    eH = min(float(np.linalg.norm(kernel.expF(H), 2)), 0.5)
+    return float(weights @ norms) / (1.0 - eH) * (1.0 + 1e-12)
 
 
 def _linear_piece(F: np.ndarray, M: np.ndarray, h: float) -> tuple[np.ndarray, ...]:
@@ -281,8 +286,14 @@ def _v_callable(kernel: _Kernel, sig: Signal, t: float, H: float) -> tuple[np.nd
 
     h_min = min(1e-3 / kernel.lam_max, H / 1e4)
     pts = np.geomspace(h_min, H, 30)[:-1]
+    # absolute floor: 1e-14 of the integral's size for the largest ||w|| seen on a probe grid
+    # (a unit w when w vanishes there), so that w = 0 does not chase a relative tolerance
+    probe = sig.many(t + np.linspace(0.0, H, 17))
+    w_scale = float(np.max(np.linalg.norm(probe, axis=1))) or 1.0
+    k_scale = float(np.max(np.abs(kernel.M))) / max(kernel.decay, 1e-300)
     val, err = scipy.integrate.quad_vec(
-        integrand, 0.0, H, epsabs=0.0, epsrel=1e-12, norm="max", points=pts, limit=20000
+        integrand, 0.0, H, epsabs=1e-14 * k_scale * w_scale, epsrel=1e-12, norm="max",
+        points=pts, limit=20000,
     )
     return np.asarray(val, dtype=float), float(err), w_sup[0]
 
