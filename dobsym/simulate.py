@@ -425,6 +425,9 @@ def simulate(
     out_f = ca.Function("output", [xs], [z_expr], ["x"], ["z"])
     ts = ca.SX.sym("t")
     d_f = ca.Function("exogenous", [ts], [_exogenous_expr(exogenous, ts, nd)], ["t"], ["d"])
+    if nd and not np.all(np.isfinite(np.array(d_f(0.0)))):
+        raise ValueError("exogenous gives non-finite values at t = 0 (was it written with numpy "
+                         "instead of casadi operations?)")
 
     def sat(u: ca.SX) -> ca.SX:
         if a_lo is not None:
