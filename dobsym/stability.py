@@ -66,6 +66,7 @@ __all__ = [
 ]
 
 _MARGIN = 1e-6
+_LOOSE = {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "tol_ktratio": 1e-5}
 
 
 # --------------------------------------------------------------------------------------------
@@ -523,13 +524,21 @@ class _LMIProblem:
         self.floor_t.value = floor
         self.floor_1.value = floor if c_w > 0 else 0.0
         self.floor_2.value = floor if c_2 > 0 else 0.0
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                self.prob.solve(solver="CLARABEL")
-            except cp.error.SolverError:
-                return None, math.nan, "solver_error"
-        status = str(self.prob.status)
+        status = "solver_error"
+        # Clarabel sometimes stops with NumericalError after converging (the dual residual
+        # stalls at ~1e-8 on these badly scaled LMIs); one retry at looser tolerances is then
+        # taken, since the re-check below, not the solver's status, decides.
+        for opts in ({}, _LOOSE):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    self.prob.solve(solver="CLARABEL", **opts)
+                except cp.error.SolverError:
+                    continue
+            status = str(self.prob.status)
+            break
+        if status == "solver_error":
+            return None, math.nan, status
         if self.P.value is None or status not in ("optimal", "optimal_inaccurate"):
             return None, math.nan, status
         s = self.s
