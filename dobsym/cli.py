@@ -7,6 +7,9 @@ Subcommands
 ``dobsym reproduce NAME [--out DIR]``
     Reproduce a thesis study (figures, tables) into an output folder; ``all`` runs every study
     that is available. Each study lives in its example module as ``reproduce(out_dir, progress)``.
+``dobsym design [MODEL.toml] --out DIR [--verify] [--force]``
+    Design the DOBC + ESO of a TOML model file (see ``codegen/``; no file: the built-in MAGLEV)
+    and write ``design.json``, ``report.md`` with plots and the C package ``c/``.
 """
 
 from __future__ import annotations
@@ -127,12 +130,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     rep = sub.add_parser("reproduce", help="reproduce a thesis study (figures and tables)")
     rep.add_argument("study", choices=[*REPRODUCERS, "all"])
     rep.add_argument("--out", default="dobsym-results", help="output folder (default: %(default)s)")
+    des = sub.add_parser("design", help="design DOBC + ESO from a TOML model file; write JSON, "
+                         "report and C (no file: the built-in MAGLEV)")
+    des.add_argument("model", nargs="?", default=None, help="TOML model file (see codegen/)")
+    des.add_argument("--out", required=True, help="output folder (must not exist)")
+    des.add_argument("--verify", action="store_true", help="build the C and check it against "
+                     "the Python step (needs gcc and make)")
+    des.add_argument("--force", action="store_true", help="replace an existing output folder")
     args = parser.parse_args(argv)
     if args.command == "demo":
         print(demo_text())
         return 0
     if args.command == "reproduce":
         return _cmd_reproduce(args)
+    if args.command == "design":
+        from .design_file import cli_design
+
+        return cli_design(args.model, args.out, verify=args.verify, force=args.force)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return 2
 
