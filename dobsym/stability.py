@@ -69,36 +69,17 @@ _MARGIN = 1e-6
 _LOOSE = {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "tol_ktratio": 1e-5}
 
 
-# --------------------------------------------------------------------------------------------
-# The closed loop (4.6)
-# --------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, eq=False)
 class ClosedLoop:
     """Matrices of the closed loop (4.6) of the law (4.2) with the ESO (3.17a), r = 0.
 
-    Attributes
-    ----------
-    model : DisturbedModel
-        The design model (4.1).
-    eso : ESO
-        The ESO augmentation (r = 0).
-    L : ndarray (n + q, p)
-        ESO gain.
-    Kx : ndarray (m, n)
-    Kw0 : ndarray (m, q)
-        Gains of (4.2).
-    E_eta : ndarray (m, n + q)
-        ``-[Kx, K_{w,0}]`` of (4.5).
-    Phi_c : ndarray (2n + q, 2n + q)
-    Gamma_1, Gamma_2 : ndarray (2n + q, q)
-        The matrices of (4.6).
-    Delta_xi : ndarray (n, 2n + q)
-    Delta_w : ndarray (n, q)
-        ``x' = Delta_xi xi + Delta_w w`` (Thm 4.2.1; the thesis also writes Delta_f for Delta_w).
-    n, q, size : int
-        State, disturbance and ``xi`` sizes (size = 2n + q).
+    Attributes: the design ``model`` (4.1), the ``eso`` (r = 0) and its gain ``L`` (n + q, p);
+    the gains ``Kx`` (m, n), ``Kw0`` (m, q) and ``E_eta = -[Kx, K_{w,0}]`` (4.5); ``Phi_c``
+    (2n + q, 2n + q), ``Gamma_1``, ``Gamma_2`` (2n + q, q) of (4.6); ``Delta_xi`` (n, 2n + q) and
+    ``Delta_w`` (n, q) with ``x' = Delta_xi xi + Delta_w w`` (the thesis also writes Delta_f);
+    the sizes ``n``, ``q`` and ``size = 2n + q``.
     """
 
     model: DisturbedModel
@@ -124,7 +105,7 @@ class ClosedLoop:
 
 def _check_loop_inputs(
     model: DisturbedModel, Kx: object, Kw0: object, eso: ESO, L: object
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     if not isinstance(model, DisturbedModel):
         raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
     if not isinstance(eso, ESO):
@@ -148,7 +129,8 @@ def _check_loop_inputs(
     Kw_ = as_matrix("Kw0", Kw0, rows=m, cols=q, rows_label=f"m = {m}", cols_label=f"q = {q}",
                     vector="row")
     F = observer_matrix(eso, L)
-    return Kx_, Kw_, F
+    L_ = as_matrix("L", L, rows=eso.l, cols=eso.p, error=ValueError)
+    return Kx_, Kw_, F, L_
 
 
 def closed_loop(
@@ -165,26 +147,9 @@ def closed_loop(
     Assumption 4.1 does not provide, so the S-procedure step of Annex 1 does not carry over
     without a new assumption.
 
-    Parameters
-    ----------
-    model : DisturbedModel
-        The design model (4.1).
-    Kx : array (m, n)
-    Kw0 : array (m, q)
-        Gains of (4.2).
-    eso : ESO
-        ``dobsym.ESO(model, 0)``.
-    L : array (n + q, p)
-        ESO gain.
-
-    Raises
-    ------
-    ModelError
-        Shapes of Kx, Kw0 that do not match the model, or an ESO of another model.
-    ValueError
-        L of the wrong shape.
-    DesignError
-        An ESO with r > 0.
+    ``Kx`` is m x n, ``Kw0`` m x q, ``eso = dobsym.ESO(model, 0)``, ``L`` (n + q) x p. Raises
+    :class:`ModelError` for gains of the wrong shape or an ESO of another model, ``ValueError``
+    for L of the wrong shape, :class:`DesignError` for an ESO with r > 0.
 
     Examples
     --------
@@ -194,7 +159,7 @@ def closed_loop(
     >>> loop.Phi_c.tolist()
     [[-1.0, 2.0, 1.0], [0.0, -40.0, 1.0], [0.0, -400.0, 0.0]]
     """
-    Kx_, Kw_, F = _check_loop_inputs(model, Kx, Kw0, eso, L)
+    Kx_, Kw_, F, L_ = _check_loop_inputs(model, Kx, Kw0, eso, L)
     n, q = model.n, model.q
     E_eta = -np.hstack([Kx_, Kw_])
     Acl = model.A + model.Bu @ Kx_
@@ -203,16 +168,12 @@ def closed_loop(
     Gamma_1 = np.vstack([Delta_w, np.zeros((n + q, q))])
     Gamma_2 = np.vstack([np.zeros((n, q)), eso.Bw])
     Delta_xi = Phi_c[:n, :].copy()
-    L_ = as_matrix("L", L, rows=eso.l, cols=eso.p, error=ValueError)
     arrays = (L_, Kx_, Kw_, E_eta, Phi_c, Gamma_1, Gamma_2, Delta_xi, Delta_w)
     for a in arrays:
         a.flags.writeable = False
     return ClosedLoop(model, eso, *arrays, n=n, q=q, size=2 * n + q)
 
 
-# --------------------------------------------------------------------------------------------
-# Bounds of Assumption 4.1 and the LMI (4.8)
-# --------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -311,22 +272,16 @@ class EllipsoidSolution:
         The values returned by the solver (P in the original xi coordinates).
     level : float
         ``k_i = (gamma_1 beta_w^2 + gamma_2 (beta_dw beta_wdot)^2) / delta`` (1 up to rounding).
-    shape : ndarray (2n + q, 2n + q)
-        ``E_i = {xi | xi^T shape xi <= 1}``, ``shape = P / k_i``.
-    P_perp : ndarray (n, n)
-        Schur complement of P on x; ``shape_x = P_perp / k_i`` gives the projection
-        ``E_i^perp = {x | x^T shape_x x <= 1}``.
-    shape_x : ndarray (n, n)
-    radius_x : float
-        Left-hand side of (4.9): ``sqrt(k_i / lambda_min(P_perp))``, the radius of the smallest
-        ball around the origin containing E_i^perp.
-    radius : float
-        ``sqrt(k_i / lambda_min(P))`` of (4.10), the radius of the sphere containing E_i.
-    lmi_margin : float
-        ``-lambda_max(D Psi D)`` of the rebuilt LMI matrix (4.8), D its Jacobi scaling (> 0:
-        strictly feasible).
-    lmi_max_eig : float
-        ``lambda_max(Psi)`` unscaled, for reference.
+    shape, shape_x : ndarray
+        ``E_i = {xi | xi^T shape xi <= 1}`` (``shape = P / k_i``) and its projection on x,
+        ``E_i^perp = {x | x^T shape_x x <= 1}`` (``shape_x = P_perp / k_i``, P_perp the Schur
+        complement of P on x).
+    radius_x, radius : float
+        LHS of (4.9), ``sqrt(k_i / lambda_min(P_perp))`` (radius of the smallest ball containing
+        E_i^perp), and ``sqrt(k_i / lambda_min(P))`` of (4.10) (the sphere containing E_i).
+    lmi_margin, lmi_max_eig : float
+        ``-lambda_max(D Psi D)`` of the rebuilt (4.8), D its Jacobi scaling (> 0: strictly
+        feasible), and the unscaled ``lambda_max(Psi)`` for reference.
     lmi_certified, in_ball, certified : bool
         (4.8) passes the re-check with the strict margin; (4.9) holds strictly; both.
     status : str
@@ -426,9 +381,6 @@ def check_solution(
     )
 
 
-# --------------------------------------------------------------------------------------------
-# The LMI solves (4.10), (4.11) with Clarabel
-# --------------------------------------------------------------------------------------------
 
 _OBJECTIVES = ("attractive", "initial", "ball")
 
@@ -612,28 +564,12 @@ def _search_delta(
 class StabilityCertificate:
     """Result of :func:`stability_certificate` (Thm 4.2.1 with the optimisations (4.10)-(4.11)).
 
-    Attributes
-    ----------
-    loop : ClosedLoop
-    bounds : CouplingBounds
-    rho : float
-        Radius of the ball B_r of Assumption 4.1.
-    attractive : EllipsoidSolution or None
-        ``i = inf``: the smallest attractive ellipsoid found by (4.10) (None if (4.8) has no
-        certified solution).
-    initial : EllipsoidSolution or None
-        ``i = 0``: the largest initial ellipsoid found by (4.11) (None if (4.8)-(4.9) have no
-        certified solution).
-    feasible : bool
-        Both solutions pass the numerical re-check of (4.8) and (4.9): every trajectory from
-        E_0 keeps x in B_r and approaches E_inf^perp with decay rate delta_inf / 2.
-    status : str
-        ``"certified"``, ``"ball_violated"`` ((4.8) holds but no E_inf with (4.9)),
-        ``"infeasible"`` (no certified solution of (4.8)-(4.9)).
-    message : str
-        Plain-language explanation.
-    solver_status : tuple of str
-        Every Clarabel status met during the delta searches (for diagnosis).
+    ``attractive`` (i = inf, (4.10)) and ``initial`` (i = 0, (4.11)) are the
+    :class:`EllipsoidSolution` found (None if none passed the re-check). ``feasible``: both pass
+    the re-check of (4.8) and (4.9), so every trajectory from E_0 keeps x in B_r (radius
+    ``rho``) and approaches E_inf^perp with decay rate delta_inf / 2. ``status`` is
+    ``"certified"``, ``"ball_violated"`` ((4.8) holds but nothing also satisfies (4.9)) or
+    ``"infeasible"``; ``message`` explains it; ``solver_status`` lists every Clarabel status met.
     """
 
     loop: ClosedLoop
@@ -769,27 +705,15 @@ def stability_certificate(
                                 statuses)
 
 
-# --------------------------------------------------------------------------------------------
-# The coupling limit (Sec. 4.4.2) and the true instability threshold
-# --------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, eq=False)
 class CouplingCheck:
     """Whether one coupling level is certified by Thm 4.2.1 (see :func:`certify_coupling`).
 
-    Attributes
-    ----------
-    certified : bool
-        Some delta gives a solution of (4.8) (and of (4.9) if ``ball_condition``) that passes
-        :func:`check_solution`.
-    delta : float
-        The delta of that solution (nan if none).
-    solution : EllipsoidSolution or None
-        The solution (its ``radius_x`` is the left-hand side of (4.9)).
-    ball_condition : bool
-        Whether (4.9) was required.
-    solver_status : tuple of str
+    ``certified``: some delta gives a solution of (4.8) (and of (4.9) if ``ball_condition``)
+    that passes :func:`check_solution`; ``delta`` and ``solution`` are that delta (nan if none)
+    and that :class:`EllipsoidSolution`; ``solver_status`` lists the Clarabel statuses met.
     """
 
     certified: bool
@@ -926,11 +850,10 @@ def instability_threshold(
     ModelError
         delta_A of the wrong shape (must be n x n), gains of the wrong shape.
     """
-    Kx_, Kw_, F = _check_loop_inputs(model, Kx, Kw0, eso, L)
+    Kx_, Kw_, F, L_ = _check_loop_inputs(model, Kx, Kw0, eso, L)
     n = model.n
     dA = as_matrix("delta_A", delta_A, rows=n, cols=n, rows_label=f"n = {n}",
                    cols_label=f"n = {n}")
-    L_ = as_matrix("L", L, rows=eso.l, cols=eso.p, error=ValueError)
     lo, hi = _check_bracket(bracket)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
         raise ValueError(f"samples must be an integer >= 2; got {samples!r}")
