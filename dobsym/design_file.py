@@ -17,10 +17,16 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
     R = [[1.0]]                          # optional (identity)
     r = 2                                # optional (0): derivatives of w fed forward
 
-    [observer]                           # exactly one of L, poles, bandwidth
+    [observer]                           # exactly one of L, poles, bandwidth, region
     L = [[...], ...]                     # the l x p gain itself, or
     poles = [-20, -21, [-19, 3], ...]    # l poles ([re, im] for a complex one), or
-    bandwidth = 20.0                     # all poles at -bandwidth (ESO.bandwidth)
+    bandwidth = 20.0                     # all poles at -bandwidth (ESO.bandwidth), or
+    region = { disk = [0.0, 0.5] }       # LMI region of Lemma 3.4.1 (dobsym.lmi_observer_gain
+                                         # with K = [Kx, Kv Phi]); keys disk = [center, radius],
+                                         # half_plane = alpha (Re z < -alpha), sector_deg =
+                                         # half-angle; several keys intersect
+    delta = 5.0                          # with region: the decay rate of (3.20a) (default:
+                                         # searched)
     structure = "full"                   # with poles: "full" or "decoupled" (ESO.place)
 
     [sampling]
@@ -57,7 +63,7 @@ from ._validation import as_matrix
 from .codegen import CPackage, CVerification, _zoh, generate_c, record_trace, verify_c
 from .controller import Controller, controller
 from .dobc import DOBC, dobc
-from .errors import DesignError, ModelError
+from .errors import DesignError, ModelError, SolverError
 from .model import DisturbedModel
 from .observer import ESO
 
@@ -69,7 +75,7 @@ _KEYS: dict[str, tuple[set[str], set[str]]] = {  # section -> (required, optiona
                  "saturation", "codegen"}),
     "model": ({"A", "Bu", "Bw"}, {"Cy", "Cz", "delay"}),
     "design": ({"gamma"}, {"R", "r"}),
-    "observer": (set(), {"L", "poles", "bandwidth", "structure", "region"}),
+    "observer": (set(), {"L", "poles", "bandwidth", "structure", "region", "delta"}),
     "sampling": ({"Ts"}, {"method"}),
     "saturation": (set(), {"u_min", "u_max"}),
     "codegen": (set(), {"precision", "name"}),
@@ -135,6 +141,7 @@ class DesignResult:
     package: CPackage
     verification: CVerification | None
     files: tuple[Path, ...]
+    observer_lmi: Any = None
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -215,6 +222,30 @@ def _poles(key: str, value: Any) -> np.ndarray:
     return np.array(out)
 
 
+def _region(key: str, value: Any) -> dict[str, Any]:
+    allowed = ("disk", "half_plane", "sector_deg")
+    if not isinstance(value, Mapping) or not value:
+        raise ModelFileError(key, f"must be a table with one or more of {', '.join(allowed)}; "
+                             f"got {value!r}")
+    out: dict[str, Any] = {}
+    for k, v in value.items():
+        if k not in allowed:
+            raise ModelFileError(f"{key}.{k}", f"unknown region (known: {', '.join(allowed)})")
+        if k == "disk":
+            if not isinstance(v, list) or len(v) != 2:
+                raise ModelFileError(f"{key}.disk", f"is [center, radius]; got {v!r}")
+            out[k] = (_number(f"{key}.disk[0]", v[0]),
+                      _number(f"{key}.disk[1]", v[1], positive=True))
+        elif k == "sector_deg":
+            t = _number(f"{key}.sector_deg", v, positive=True)
+            if t >= 90:
+                raise ModelFileError(f"{key}.sector_deg", f"must be in (0, 90); got {v!r}")
+            out[k] = t
+        else:
+            out[k] = _number(f"{key}.{k}", v)
+    return out
+
+
 def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str = "controller",
                  text: str = "") -> DesignSpec:
     """Validate the contents of a model file (see the module docstring) into a DesignSpec."""
@@ -242,14 +273,12 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
                  cols_label=f"m = {model.m}"))
     r = int(_number("design.r", d.get("r", 0), integer=True))
     obs = sec["observer"]
-    if "region" in obs:
-        raise ModelFileError("observer.region", "LMI regions (Lemma 3.4.1) are not available "
-                             "in this version; give observer.L, observer.poles or "
-                             "observer.bandwidth")
-    given = [k for k in ("L", "poles", "bandwidth") if k in obs]
+    given = [k for k in ("L", "poles", "bandwidth", "region") if k in obs]
     if len(given) != 1:
-        raise ModelFileError("observer", "give exactly one of L, poles, bandwidth; got "
+        raise ModelFileError("observer", "give exactly one of L, poles, bandwidth, region; got "
                              f"{given or 'none'}")
+    if "delta" in obs and "region" not in obs:
+        raise ModelFileError("observer.delta", "only applies with observer.region")
     l = model.n + (r + 1) * model.q
     if "L" in obs:
         observer = {"L": _matrix("observer.L", obs["L"], rows=l, cols=model.p,
@@ -263,8 +292,12 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
         observer = {"poles": poles,
                     "structure": _choice("observer.structure", obs.get("structure", "full"),
                                          ("full", "decoupled"))}
-    else:
+    elif "bandwidth" in obs:
         observer = {"bandwidth": _number("observer.bandwidth", obs["bandwidth"], positive=True)}
+    else:
+        observer = {"region": _region("observer.region", obs["region"]),
+                    "delta": (None if "delta" not in obs else
+                              _number("observer.delta", obs["delta"], positive=True))}
     if "structure" in obs and "poles" not in obs:
         raise ModelFileError("observer.structure", "only applies with observer.poles")
     smp = sec["sampling"]
@@ -352,6 +385,27 @@ def sampled_closed_loop(ctrl: Controller) -> np.ndarray:
     ])
 
 
+def _lmi_gain(spec: DesignSpec, eso: ESO, K: np.ndarray) -> tuple[np.ndarray, Any]:
+    try:
+        from .lmi import Disk, HalfPlane, Sector, lmi_observer_gain
+    except ImportError:  # pragma: no cover - the LMI module ships with dobsym
+        raise ModelFileError("observer.region", "LMI regions need dobsym.lmi, which is not "
+                             "available in this installation") from None
+    reg = spec.observer["region"]
+    parts = []
+    if "disk" in reg:
+        parts.append(Disk(*reg["disk"]))
+    if "half_plane" in reg:
+        parts.append(HalfPlane(reg["half_plane"]))
+    if "sector_deg" in reg:
+        parts.append(Sector(math.radians(reg["sector_deg"])))
+    region = parts[0]
+    for extra in parts[1:]:
+        region = region & extra
+    res = lmi_observer_gain(eso, K, region, delta=spec.observer["delta"])
+    return res.L, res
+
+
 def _gain(spec: DesignSpec, eso: ESO) -> np.ndarray:
     obs = spec.observer
     try:
@@ -366,10 +420,17 @@ def _gain(spec: DesignSpec, eso: ESO) -> np.ndarray:
 
 
 def _compute(spec: DesignSpec) -> tuple[DOBC, ESO, np.ndarray, Controller, np.ndarray,
-                                        np.ndarray]:
+                                        np.ndarray, Any]:
     eso = ESO(spec.model, spec.r)
     design = dobc(spec.model, spec.gamma, spec.R, r=spec.r)
-    L = _gain(spec, eso)
+    lmi = None
+    if "region" in spec.observer:
+        try:
+            L, lmi = _lmi_gain(spec, eso, design.K)
+        except (ValueError, DesignError) as exc:
+            raise ModelFileError("observer.region", str(exc)) from None
+    else:
+        L = _gain(spec, eso)
     poles = np.linalg.eigvals(eso.A - L @ eso.C)
     if np.max(poles.real) >= 0:
         raise DesignError(f"the observer A_bar - L C_bar is not Hurwitz (max Re of its poles = "
@@ -381,7 +442,7 @@ def _compute(spec: DesignSpec) -> tuple[DOBC, ESO, np.ndarray, Controller, np.nd
     if rho >= 1:
         raise DesignError(f"the sampled closed loop of the design model is unstable (spectral "
                           f"radius {rho:.6g} >= 1); lower Ts or retune the observer")
-    return design, eso, L, ctrl, poles, eigs
+    return design, eso, L, ctrl, poles, eigs, lmi
 
 
 def _jsonable(v: Any) -> Any:
@@ -431,6 +492,12 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
                       "function": res.package.function,
                       "n_instructions": res.package.n_instructions},
     }
+    if res.observer_lmi is not None:
+        lm = res.observer_lmi
+        out["observer"]["lmi"] = {"reference": "Lemma 3.4.1, (3.20a)-(3.20c)",
+                                  "region": dict(spec.observer["region"]), "alpha": lm.alpha,
+                                  "delta": lm.delta, "margins": dict(lm.margins),
+                                  "status": lm.status}
     v = res.verification
     if v is not None:
         out["verification"] = {"steps": v.steps, "cflags": v.cflags,
@@ -585,7 +652,7 @@ def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: boo
     out = Path(out_dir)
     if out.exists() and not force:
         raise FileExistsError(f"{out} already exists (pass force=True / --force to replace it)")
-    design, eso, L, ctrl, poles, eigs = _compute(spec)
+    design, eso, L, ctrl, poles, eigs, lmi = _compute(spec)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     umask = os.umask(0)
@@ -605,7 +672,7 @@ def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: boo
         res = DesignResult(spec=spec, design=design, eso=eso, L=L, controller=ctrl,
                            observer_poles=poles, sampled_eigs=eigs,
                            spectral_radius=float(np.max(np.abs(eigs))), out_dir=out,
-                           package=pkg, verification=ver, files=())
+                           package=pkg, verification=ver, files=(), observer_lmi=lmi)
         figs = _plots(res, tmp)
         (tmp / "design.json").write_text(json.dumps(_design_json(res), indent=2) + "\n",
                                          encoding="utf-8")
@@ -657,7 +724,7 @@ def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
     except (DesignError, FileExistsError, ValueError) as exc:
         say(err, f"dobsym design: {exc}")
         return 2
-    except CBuildError as exc:
+    except (CBuildError, SolverError) as exc:
         say(err, f"dobsym design: {exc}")
         return 1
     d = res.design

@@ -182,8 +182,12 @@ def test_missing_table_and_observer_choice():
         parse_design({**base, "observer": {"L": [[1.0], [1.0]], "bandwidth": 3.0}})
     with pytest.raises(ModelFileError, match=r"observer.poles: needs l = n \+ \(r\+1\) q = 2"):
         parse_design({**base, "observer": {"poles": [-1.0]}})
-    with pytest.raises(ModelFileError, match=r"observer.region: LMI regions"):
+    with pytest.raises(ModelFileError, match=r"observer.region.radius: unknown region"):
         parse_design({**base, "observer": {"region": {"radius": 1.0}}})
+    with pytest.raises(ModelFileError, match=r"observer.region.disk: is \[center, radius\]"):
+        parse_design({**base, "observer": {"region": {"disk": 1.0}}})
+    with pytest.raises(ModelFileError, match=r"observer.delta: only applies with"):
+        parse_design({**base, "observer": {"bandwidth": 3.0, "delta": 1.0}})
     with pytest.raises(ModelFileError, match=r"saturation.u_min: must have m = 1 entries"):
         parse_design({**base, "observer": {"bandwidth": 3.0},
                       "saturation": {"u_min": [1.0, 2.0]}})
@@ -199,3 +203,30 @@ def test_load_errors(tmp_path):
     spec = load_design_file(CODEGEN / "glucose.toml")
     assert spec.name == "glucose" and spec.method == "foh" and spec.u_min.tolist() == [
         -27647.348951911223]
+
+
+def test_lmi_region_observer(tmp_path, capsys):
+    # Lemma 3.4.1 on a scalar integrator plant (n = 1, r = 1): eigenvalues in the disk
+    path = tmp_path / "lmi.toml"
+    path.write_text("""name = "integrator"
+[model]
+A = [[0.0]]
+Bu = [[1.0]]
+Bw = [[1.0]]
+[design]
+gamma = 1.0
+r = 1
+[observer]
+region = { disk = [-6.0, 4.0] }
+delta = 1.0
+[sampling]
+Ts = 0.01
+""")
+    out = tmp_path / "o"
+    rc, _, err = _run([str(path), "--out", str(out)], capsys)
+    assert rc == 0, err
+    d = json.loads((out / "design.json").read_text())
+    poles = np.array([z["re"] + 1j * z["im"] for z in d["observer"]["poles"]])
+    assert np.all(np.abs(poles + 6.0) < 4.0)
+    lmi = d["observer"]["lmi"]
+    assert lmi["delta"] == 1.0 and lmi["alpha"] > 0 and lmi["region"] == {"disk": [-6.0, 4.0]}
