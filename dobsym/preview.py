@@ -430,11 +430,19 @@ def _gl_unit() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _v_on_grid(design: DOBC, kernel: _Kernel, sig: Signal, tg: np.ndarray,
-               H: float) -> tuple[np.ndarray, float, float]:
+               H: float) -> tuple[np.ndarray, float]:
     """v(t_k) on a grid by the backward recursion of (3.7), started by (3.9) at t_K."""
-    last = preview_control(design, np.zeros(design.model.n), sig, float(tg[-1]), horizon=H)
     V = np.empty((tg.size, design.model.n))
-    V[-1] = last.v
+    if sig.samples is not None and tg[-1] >= sig.t_hi:
+        # samples end at t_K: v(t_K) = 0 and the whole integral beyond is the tail
+        w_sup = float(np.max(np.linalg.norm(sig.samples[1], axis=1)))
+        V[-1] = 0.0
+        tail = _tail(design, kernel, 0.0, _mu(kernel, default_horizon(design)), w_sup)
+    else:
+        last = preview_control(design, np.zeros(design.model.n), sig, float(tg[-1]),
+                               horizon=H)
+        V[-1] = last.v
+        tail = last.tail_bound
     s_unit, w_unit = _gl_unit()
     cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
     for k in range(tg.size - 2, -1, -1):
@@ -445,7 +453,7 @@ def _v_on_grid(design: DOBC, kernel: _Kernel, sig: Signal, tg: np.ndarray,
         eF, Kw = cache[key]
         wv = sig.many(tg[k] + s_unit * h)
         V[k] = eF @ V[k + 1] + np.einsum("kij,kj->i", Kw, wv)
-    return V, last.tail_bound, last.quadrature_error
+    return V, tail
 
 
 @dataclass(frozen=True, eq=False)
@@ -525,7 +533,7 @@ def preview_control_trajectory(
     sig = Signal(w, model.q)
     sig.check_covers(float(tg[0]), float(tg[-1]))
     kernel = _Kernel(design)
-    V, tail, _ = _v_on_grid(design, kernel, sig, tg, H)
+    V, tail = _v_on_grid(design, kernel, sig, tg, H)
     G = np.zeros((2 * n, 2 * n))
     G[:n, :n] = design.Acl
     G[:n, n:] = model.Bu @ design.Kv
@@ -629,7 +637,7 @@ def preview_law(
     sig = Signal(w, design.model.q)
     sig.check_covers(a, b)
     kernel = _Kernel(design)
-    V, tail, _ = _v_on_grid(design, kernel, sig, tg, H)
+    V, tail = _v_on_grid(design, kernel, sig, tg, H)
     for arr in (tg, V):
         arr.flags.writeable = False
     return PreviewLaw(design=design, t=tg, v=V, horizon=H, tail_bound=tail, _signal=sig,

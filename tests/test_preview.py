@@ -311,6 +311,17 @@ def test_trajectory_is_receding_horizon(maglev_design, maglev_case):
     assert not tr.x.flags.writeable
 
 
+def test_trajectory_with_samples_ending_at_window(scalar):
+    # Samples that end with the window: the tail beyond is unknown and bounded, not an error.
+    d = dobsym.dobc(scalar, 1.0)
+    ts = np.linspace(0.0, 10.0, 2001)
+    tr = dobsym.preview_control_trajectory(d, [0.0], (ts, np.ones_like(ts)), ts[::100])
+    S = 1 + SQ2
+    assert tr.v[-1, 0] == 0.0
+    assert tr.v[0, 0] == pytest.approx(S * (1 - math.exp(-SQ2 * 10.0)) / SQ2, rel=1e-9)
+    assert tr.tail_bound == pytest.approx(S / SQ2, rel=1e-6)  # |Kv| mu sup|w|
+
+
 def test_preview_law_between_grid_points(maglev_design):
     w, _ = multisine([[1.0], [0.1], [1e-3]], [[1.3], [0.7], [2.0]], np.zeros((3, 1)))
     law = dobsym.preview_law(maglev_design, w, (0.0, 1.0), steps=10)
