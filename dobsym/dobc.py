@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-import scipy.integrate
 import scipy.linalg
 
 from ._validation import as_matrix, as_vector, check_nonneg_int
@@ -140,22 +139,32 @@ class DOBC:
         return ca.Function("dobc", [x, w], [u], ["x_hat", "w_r"], ["u"])
 
     def mu(self) -> float:
-        """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16), by adaptive quadrature."""
-        M = self.S @ self.model.Bw
+        """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16).
+
+        Composite Simpson quadrature on 40 geometric panels spanning 1e-4 to 60 slowest time
+        constants of Acl (the tail beyond is below e^{-60} relative), 256 intervals each; inside
+        a panel the exponential is stepped by one ``expm`` of the panel's step (the integrand
+        has kinks where singular values cross, so many small steps beat high-order rules).
+        """
+        X = self.S @ self.model.Bw
         AclT = self.Acl.T
         decay = float(np.min(-np.real(np.linalg.eigvals(self.Acl))))
-
-        def integrand(s: float) -> float:
-            return float(np.linalg.norm(scipy.linalg.expm(AclT * s) @ M, 2))
-
-        # Integrate over decades of the slowest time constant; the tail beyond 60 of them
-        # is below e^{-60} relative and is dropped.
-        t_end = 60.0 / decay
-        edges = np.concatenate([[0.0], np.geomspace(1e-3 / decay, t_end, 12)])
+        edges = np.concatenate([[0.0], np.geomspace(1e-4 / decay, 60.0 / decay, 40)])
+        n_int = 256
+        simpson = np.ones(n_int + 1)
+        simpson[1:-1:2], simpson[2:-1:2] = 4.0, 2.0
         total = 0.0
         for a, b in zip(edges[:-1], edges[1:], strict=True):
-            val, _ = scipy.integrate.quad(integrand, a, b, limit=200, epsabs=0, epsrel=1e-10)
-            total += val
+            h = (b - a) / n_int
+            E = scipy.linalg.expm(AclT * h)
+            norms = np.empty(n_int + 1)
+            Y = X
+            for k in range(n_int + 1):
+                norms[k] = np.linalg.norm(Y, 2)
+                if k < n_int:
+                    Y = E @ Y
+            X = Y  # e^{Acl^T b} S Bw: the start of the next panel
+            total += h / 3.0 * float(simpson @ norms)
         return total
 
     def truncation_bound(self, eps: float) -> float:

@@ -210,8 +210,8 @@ def _as_function(
         for i, a in enumerate(args):
             if fun.size_in(i) != a.shape and fun.numel_in(i) != a.numel():
                 raise ModelError(
-                    f"{name} input {arg_names[i]} must have {a.numel()} entries; "
-                    f"the casadi.Function takes shape {fun.size_in(i)}"
+                    f"the operating point gives {arg_names[i]} {a.numel()} entries but the "
+                    f"casadi.Function {name} takes {arg_names[i]} of shape {fun.size_in(i)}"
                 )
         return fun
     if callable(fun):

@@ -1,0 +1,35 @@
+"""Shared fixtures: the thesis' canonical plants."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+import pytest
+
+matplotlib.use("Agg")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import dobsym  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def maglev_case():
+    return dobsym.examples.maglev()
+
+
+@pytest.fixture(scope="session")
+def glucose_case():
+    return dobsym.examples.glucose()
+
+
+@pytest.fixture(scope="session")
+def maglev_design(maglev_case):
+    # thesis Sec. 3.5.2: gamma = 0.1, R = 1, C1 = I3, r = 2
+    return dobsym.dobc(maglev_case.model, gamma=0.1, R=1.0, r=2)
+
+
+@pytest.fixture(scope="session")
+def glucose_design(glucose_case):
+    # thesis Sec. 3.6.1: gamma = 1e-4, R = 1, r = 2
+    return dobsym.dobc(glucose_case.model, gamma=1e-4, R=1.0, r=2)
