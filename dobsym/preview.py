@@ -216,13 +216,14 @@ def _mu(kernel: _Kernel, H: float) -> float:
     """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16) by composite Gauss-Legendre on [0, H].
 
     The tail beyond H is at most ||e^{Acl^T H}|| mu, hence the factor 1 / (1 - ||e^{Acl^T H}||);
-    the extra 1e-12 covers the rounding of the quadrature (the bound can be attained).
+    the extra 1e-6 covers the quadrature error at the kinks of the 2-norm (measured 5e-7
+    relative on MAGLEV against the adaptive ``DOBC.mu``).
     """
     nodes, weights = _rule(H, kernel.lam_max)
     K = kernel.at(nodes)
     norms = np.linalg.norm(K, ord=2, axis=(1, 2))
     eH = min(float(np.linalg.norm(kernel.expF(H), 2)), 0.5)
-    return float(weights @ norms) / (1.0 - eH) * (1.0 + 1e-12)
+    return float(weights @ norms) / (1.0 - eH) * (1.0 + 1e-6)
 
 
 def _linear_piece(F: np.ndarray, M: np.ndarray, h: float) -> tuple[np.ndarray, ...]:
