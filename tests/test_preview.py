@@ -319,7 +319,8 @@ def test_trajectory_with_samples_ending_at_window(scalar):
     S = 1 + SQ2
     assert tr.v[-1, 0] == 0.0
     assert tr.v[0, 0] == pytest.approx(S * (1 - math.exp(-SQ2 * 10.0)) / SQ2, rel=1e-9)
-    assert tr.tail_bound == pytest.approx(S / SQ2, rel=1e-6)  # |Kv| mu sup|w|
+    # |Kv| mu sup|w| = S / sqrt2, plus the documented 1e-6 safety margin on mu
+    assert S / SQ2 <= tr.tail_bound <= S / SQ2 * (1 + 2e-6)
 
 
 def test_preview_law_between_grid_points(maglev_design):
