@@ -20,6 +20,16 @@ from .ocp import (
     closed_loop_cost,
     solve_preview_ocp,
 )
+from .predictor import (
+    DOBP,
+    ControlHistory,
+    LechappePredictor,
+    SanzPredictor,
+    dobp,
+    dobp_observer_gain,
+    lechappe_predictor,
+    sanz_predictor,
+)
 from .preview import (
     PreviewControl,
     PreviewLaw,
@@ -77,6 +87,14 @@ __all__ = [
     "preview_control",
     "preview_control_trajectory",
     "preview_law",
+    "DOBP",
+    "ControlHistory",
+    "LechappePredictor",
+    "SanzPredictor",
+    "dobp",
+    "dobp_observer_gain",
+    "lechappe_predictor",
+    "sanz_predictor",
     "SimulationDiverged",
     "SimulationResult",
     "simulate",
