@@ -44,6 +44,7 @@ from .errors import SolverError
 __all__ = ["SimulationDiverged", "SimulationResult", "simulate"]
 
 _INTEGRATORS = ("cvodes", "rk")
+_CHUNK = 2000  # steps per compiled mapaccum call
 
 
 class SimulationDiverged(SolverError):
@@ -252,6 +253,45 @@ def _resolve_bounds(bounds: object, nx: int, names: tuple[str, ...]) -> tuple[np
             raise ValueError(f"bounds[{key!r}]: lower must be < upper; got ({a}, {b})")
         lo[i], hi[i] = a, b
     return lo, hi
+
+
+def _segment(dae: dict, plugin: str, opts: dict, substeps: int) -> ca.Function:
+    """Integrate ``dae`` over tau in [0, 1]: ``(x0, p) -> (xf, qf)``.
+
+    ``"cvodes"``: the CasADi CVODES integrator; ``"rk"``: classical RK4 with ``substeps``
+    steps, written out in SX (quadratures integrated as extra states).
+    """
+    if plugin == "cvodes":
+        return ca.integrator("plant_segment", "cvodes", dae, 0.0, 1.0, opts)
+    x, p, t = dae["x"], dae["p"], dae["t"]
+    nxs, nq = x.numel(), dae["quad"].numel()
+    f = ca.Function("f", [x, p, t], [ca.vertcat(dae["ode"], dae["quad"])])
+    x0 = ca.SX.sym("x0", nxs)
+    p0 = ca.SX.sym("p", p.numel())
+    h = 1.0 / substeps
+    xa = ca.vertcat(x0, ca.SX.zeros(nq))
+    for i in range(substeps):
+        ti = i * h
+
+        def rhs(xx: ca.SX, tt: float) -> ca.SX:
+            return f(xx[:nxs], p0, tt)
+
+        k1 = rhs(xa, ti)
+        k2 = rhs(xa + 0.5 * h * k1, ti + 0.5 * h)
+        k3 = rhs(xa + 0.5 * h * k2, ti + 0.5 * h)
+        k4 = rhs(xa + h * k3, ti + h)
+        xa = xa + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("plant_segment", [x0, p0], [xa[:nxs], xa[nxs:]], ["x0", "p"],
+                       ["xf", "qf"])
+
+
+def _guard(plugin: str, integ: ca.Function, hold: ca.Function, alive: ca.MX,
+           *args: ca.MX) -> list[ca.MX]:
+    """Advance only while ``alive``: a CVODES call is skipped (Switch), RK4 is selected."""
+    if plugin == "cvodes":
+        return ca.Function.if_else("guarded_advance", integ, hold)(alive, *args)
+    a, b = integ(*args), hold(*args)
+    return [ca.if_else(alive, ai, bi) for ai, bi in zip(a, b, strict=True)]
 
 
 def simulate(
@@ -467,8 +507,6 @@ def simulate(
     if plugin == "cvodes":
         opts.update({"abstol": atol_, "reltol": rtol_, "max_num_steps": 100000,
                      "disable_internal_warnings": True})
-    else:
-        opts["number_of_finite_elements"] = int(substeps)
 
     tau = ca.SX.sym("tau")
     t0s = ca.SX.sym("t0")
@@ -483,14 +521,14 @@ def simulate(
                               controller.rhs(eta_s, meas_f(xs), u_cmd))
         dae = {"x": state, "p": ca.vertcat(t0s, hs), "t": tau, "ode": ode,
                "quad": hs * quad_rhs(xs, ua)}
-        seg = ca.integrator("plant_segment", plugin, dae, 0.0, 1.0, opts)
+        seg = _segment(dae, plugin, opts, int(substeps))
         ns = nx + l
     else:
         ua_s = ca.SX.sym("ua", m)
         t_abs = t0s + hs * tau
         dae = {"x": xs, "p": ca.vertcat(ua_s, t0s, hs), "t": tau,
                "ode": hs * plant_rhs(xs, ua_s, t_abs), "quad": hs * quad_rhs(xs, ua_s)}
-        seg = ca.integrator("plant_segment", plugin, dae, 0.0, 1.0, opts)
+        seg = _segment(dae, plugin, opts, int(substeps))
         D = int(np.floor(model.delay / period + 1e-9))
         frac = model.delay - D * period
         if frac < 1e-9 * period:
@@ -516,8 +554,7 @@ def simulate(
         res = seg(x0=Xm, p=ca.vertcat(Tm, period))
         integ = ca.Function("advance", [Xm, Tm], [res["xf"], res["qf"]])
         hold = ca.Function("hold", [Xm, Tm], [Xm, ca.MX.zeros(nquad)])
-        guarded = ca.Function.if_else("guarded_advance", integ, hold)
-        s_next, qk = guarded(alive, S, tk)
+        s_next, qk = _guard(plugin, integ, hold, alive, S, tk)
     else:
         E = S[nx:nx + l]
         B = ca.reshape(S[nx + l:], m, D + 1)  # column j: u_{k-D-1+j}
@@ -536,15 +573,15 @@ def simulate(
             xi, qi, t_seg = res["xf"], qi + res["qf"], t_seg + h_seg
         integ = ca.Function("advance", [Xm, Tm, *Us], [xi, qi])
         hold = ca.Function("hold", [Xm, Tm, *Us], [Xm, ca.MX.zeros(nquad)])
-        guarded = ca.Function.if_else("guarded_advance", integ, hold)
-        x_next, qk = guarded(alive, X, tk, *[u for u, _ in segs])
+        x_next, qk = _guard(plugin, integ, hold, alive, X, tk, *[u for u, _ in segs])
         B_next = ca.horzcat(B[:, 1:], u_k) if D >= 1 else u_k
         s_next = ca.if_else(alive, ca.vertcat(x_next, eta_next, ca.vec(B_next)), S)
     samp = ca.vertcat(y_k, u_k, ua_k, eta_hat_k, out_f(X), d_f(tk), alive)
     step_f = ca.Function("closed_loop_step", [S, tk], [s_next, samp, qk],
                          ["s", "t_k"], ["s_next", "sample", "quad"])
     sample_f = ca.Function("closed_loop_sample", [S, tk], [samp], ["s", "t_k"], ["sample"])
-    loop = step_f.mapaccum("closed_loop", N)
+    if plugin == "rk":  # all explicit: one SX Function per step (no virtual-machine calls)
+        step_f = step_f.expand()
 
     # --- initial carried state -------------------------------------------------------------------
     e0 = None if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l, error=ValueError)
@@ -558,36 +595,47 @@ def simulate(
         s0 = np.concatenate([x_init, eta0, np.tile(up0, D + 1)])
     t_grid = period * np.arange(N + 1)
 
+    # mapaccum over chunks of at most _CHUNK steps (building one mapaccum over a very long
+    # horizon costs more than running it); the run stops after a chunk with a dead state.
+    C = min(N, _CHUNK)
+    loops = {C: step_f.mapaccum("closed_loop", C)}
     failure: str | None = None
-    try:
-        S_all, samples, quads = loop(ca.DM(s0), ca.DM(t_grid[:-1]).T)
-        S_all = np.array(S_all)
-        samples = np.array(samples)
-        quads = np.array(quads)
-        states = np.hstack([s0[:, None], S_all])  # (ns, N+1)
-        last = np.array(sample_f(ca.DM(states[:, -1]), t_grid[-1]))
-        samples = np.hstack([samples, last])
-    except RuntimeError as exc:
-        # The integrator itself failed inside a period: replay step by step to locate it.
-        states_l, samples_l, quads_l = [s0], [], []
-        s = ca.DM(s0)
-        for k in range(N):
-            try:
-                s_n, smp, qq = step_f(s, t_grid[k])
-            except RuntimeError:
-                failure = str(exc).strip().splitlines()[-1]
-                samples_l.append(np.array(sample_f(s, t_grid[k])).reshape(-1))
-                break
-            samples_l.append(np.array(smp).reshape(-1))
-            quads_l.append(np.array(qq).reshape(-1))
-            s = s_n
-            states_l.append(np.array(s).reshape(-1))
-        states = np.array(states_l).T
-        samples = np.array(samples_l).T
-        quads = np.array(quads_l).T if quads_l else np.zeros((nquad, 0))
-        if failure is None:  # pragma: no cover - the replay succeeded where the loop failed
-            samples = np.hstack([samples, np.array(sample_f(ca.DM(states[:, -1]),
-                                                            t_grid[states.shape[1] - 1]))])
+    st_parts, smp_parts, q_parts = [s0[:, None]], [], []
+    s_k = ca.DM(s0)
+    dead = False
+    for k0 in range(0, N, C):
+        nk = min(C, N - k0)
+        if nk not in loops:
+            loops[nk] = step_f.mapaccum("closed_loop_rest", nk)
+        try:
+            S_c, smp_c, q_c = loops[nk](s_k, ca.DM(t_grid[k0:k0 + nk]).T)
+        except RuntimeError as exc:
+            # The integrator itself failed inside a period: replay this chunk step by step.
+            failure = str(exc).strip().splitlines()[-1]
+            for k in range(k0, k0 + nk):
+                try:
+                    s_n, smp, qq = step_f(s_k, t_grid[k])
+                except RuntimeError:
+                    smp_parts.append(np.array(sample_f(s_k, t_grid[k])))
+                    break
+                smp_parts.append(np.array(smp))
+                q_parts.append(np.array(qq))
+                s_k = s_n
+                st_parts.append(np.array(s_k))
+            break
+        smp_np = np.array(smp_c)
+        st_parts.append(np.array(S_c))
+        smp_parts.append(smp_np)
+        q_parts.append(np.array(q_c))
+        s_k = S_c[:, -1]
+        if np.any(smp_np[-1, :] < 0.5):
+            dead = True
+            break
+    states = np.hstack(st_parts)
+    samples = np.hstack(smp_parts)
+    quads = np.hstack(q_parts) if q_parts else np.zeros((nquad, 0))
+    if failure is None and not dead:
+        samples = np.hstack([samples, np.array(sample_f(ca.DM(states[:, -1]), t_grid[-1]))])
 
     alive_row = samples[-1, :] > 0.5
     k_stop = None if alive_row.all() else int(np.argmin(alive_row))
