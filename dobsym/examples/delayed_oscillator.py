@@ -296,7 +296,7 @@ def _table_text(title: str, key: str, rows: list[dict], thesis: tuple[dict, ...]
     head = f"{key:<6}" + "".join(f"{p + ' (dobsym / thesis)':<30}" for p in PREDICTORS)
     lines = [title, head]
     for row, ref in zip(rows, thesis, strict=True):
-        cells = "".join(f"{f'{row[p]:.3g} / {ref[p]:.3g}':<30}" for p in PREDICTORS)
+        cells = "".join(f"{f'{row[p]:.4g} / {ref[p]:.3g}':<30}" for p in PREDICTORS)
         lines.append(f"{row[key]:<6g}{cells}")
     return "\n".join(lines)
 
@@ -348,11 +348,12 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     for p in PREDICTORS:
         axes[0].semilogy(s.t + s.horizon, s.errors[p], label=labels[p])
     axes[0].set_ylabel("||x(t+Δt) − x̂(t+Δt)||")
-    axes[0].legend(loc="lower right")
+    axes[0].set_ylim(bottom=1e-6)
+    axes[0].legend(loc="lower center", ncol=3, fontsize=8)
     axes[0].grid(True, which="both", alpha=0.3)
     axes[0].set_title("Fig. 5.1: prediction errors for Ω = 2 rad/s and Δt = h = 0.5 s")
-    axes[1].plot(s.t + s.horizon, s.x_future[:, 0], label="x₁ (position)")
-    axes[1].plot(s.t + s.horizon, s.x_future[:, 1], label="x₂ (velocity)")
+    axes[1].plot(s.t + s.horizon, s.x_future[:, 0], label="x₁")
+    axes[1].plot(s.t + s.horizon, s.x_future[:, 1], label="x₂ = dx₁/dt")
     axes[1].set_xlabel("t + Δt (s)")
     axes[1].set_ylabel("state x(t+Δt)")
     axes[1].legend(loc="upper right")
