@@ -112,6 +112,20 @@ class DOBC:
     convergence_bandwidth: float
     _lu: tuple = field(repr=False, compare=False, default=())
 
+    def __repr__(self) -> str:
+        def row(a: np.ndarray) -> str:
+            return np.array2string(a, precision=5, separator=", ", max_line_width=10**6)
+
+        G = self.model
+        lines = [
+            f"DOBC(r={self.r}, gamma={self.gamma:g}, n={G.n}, m={G.m}, q={G.q}, "
+            f"are_residual={self.are_residual:.2e}, "
+            f"convergence_bandwidth={self.convergence_bandwidth:.4g},",
+            f"  Kx={row(self.Kx)},",
+        ]
+        lines += [f"  Kw[{i}]={row(k)}," for i, k in enumerate(self.Kw)]
+        return "\n".join(lines)[:-1] + ")"
+
     @property
     def Kw_stacked(self) -> np.ndarray:
         """Kv Phi, the (m, (r+1) q) gain on the stacked disturbance state w_r."""
@@ -269,15 +283,31 @@ def dobc(
     S = 0.5 * (S + S.T)
     cho = scipy.linalg.cho_factor(gR)
     Kv = -scipy.linalg.cho_solve(cho, Bu.T)  # -(gamma R)^{-1} Bu^T
+
+    def are_residual(S_: np.ndarray) -> float:
+        """Relative Frobenius residual of (3.2): ||res|| / (2||A^T S|| + ||S Bu Kv S|| + ||Q||)."""
+        SBKS = S_ @ Bu @ Kv @ S_  # = -S Bu (gamma R)^{-1} Bu^T S
+        res = A.T @ S_ + S_ @ A + SBKS + Q
+        denom = (2 * np.linalg.norm(A.T @ S_, "fro") + np.linalg.norm(SBKS, "fro")
+                 + np.linalg.norm(Q, "fro"))
+        return float(np.linalg.norm(res, "fro") / max(denom, np.finfo(float).tiny))
+
+    # Refine by Newton-Kleinman steps (one Lyapunov solve each) while they reduce the residual:
+    # the Schur/QZ solution of an ill-conditioned ARE can lose several digits.
+    are_res = are_residual(S)
+    for _ in range(3):
+        if are_res < 1e-13:
+            break
+        Kx_ = Kv @ S
+        S_new = scipy.linalg.solve_continuous_lyapunov(
+            (A + Bu @ Kx_).T, -(Q + Kx_.T @ gR @ Kx_))
+        S_new = 0.5 * (S_new + S_new.T)
+        res_new = are_residual(S_new)
+        if not np.isfinite(res_new) or res_new > 0.5 * are_res:
+            break
+        S, are_res = S_new, res_new
     Kx = Kv @ S
     Acl = A + Bu @ Kx
-    res = A.T @ S + S @ A + S @ Bu @ Kv @ S + Q  # Bu Kv = -Bu (gR)^{-1} Bu^T
-    denom = max(
-        np.linalg.norm(A.T @ S, "fro") * 2 + np.linalg.norm(S @ Bu @ Kv @ S, "fro")
-        + np.linalg.norm(Q, "fro"),
-        np.finfo(float).tiny,
-    )
-    are_res = float(np.linalg.norm(res, "fro") / denom)
     eig = np.linalg.eigvals(Acl)
     if np.max(eig.real) >= 0:
         raise DesignError(

@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import os
 
-import matplotlib
-import pytest
+# Small LAPACK calls (expm, lu_solve) are much slower with a threaded OpenBLAS on a loaded
+# 2-core machine; one thread per process keeps the suite fast. Set before numpy is imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import matplotlib  # noqa: E402
+import pytest  # noqa: E402
 
 matplotlib.use("Agg")
-os.environ.setdefault("MPLBACKEND", "Agg")
 
 import dobsym  # noqa: E402
 

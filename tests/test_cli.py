@@ -1,0 +1,43 @@
+"""The dobsym command: demo (the main job of issue 2) and argument handling."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from dobsym import cli
+
+
+def test_demo_prints_gains_beside_thesis(capsys):
+    assert cli.main(["demo"]) == 0
+    out = capsys.readouterr().out
+    assert "MAGLEV DOBC (thesis Sec. 3.5.2)" in out
+    for label in ("Kx", "K_w,0", "K_w,1", "K_w,2", "K~_w (3.24)"):
+        assert label in out
+    # our value and the thesis' printed value stand on the same line
+    kx_line = next(line for line in out.splitlines() if line.startswith("Kx"))
+    assert "-60.58" in kx_line and "591.177" in kx_line and "591.18" in kx_line
+    assert "40061" in kx_line
+    kw0_line = next(line for line in out.splitlines() if line.startswith("K_w,0"))
+    assert "-529.127" in kw0_line and "-529.13" in kw0_line
+
+
+def test_console_script_installed():
+    exe = shutil.which("dobsym")
+    if exe is None:  # running from a source tree without the entry point on PATH
+        exe_cmd = [sys.executable, "-m", "dobsym.cli"]
+    else:
+        exe_cmd = [exe]
+    res = subprocess.run([*exe_cmd, "demo"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "K_w,2" in res.stdout
+
+
+def test_unknown_command_exits_2(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["frobnicate"])
+    assert exc.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
