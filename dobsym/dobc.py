@@ -35,16 +35,31 @@ def _fmt_mode(lam: complex) -> str:
     return f"{lam.real:.6g}{lam.imag:+.6g}j"
 
 
+def _pbh_rank_deficient(lam: complex, M: np.ndarray, N: np.ndarray, scale: float) -> bool:
+    """True when [lam I - M, N] loses rank (Popov-Belevitch-Hautus test)."""
+    k = M.shape[0]
+    sv = np.linalg.svd(np.hstack([lam * np.eye(k) - M, N.astype(complex)]), compute_uv=False)
+    return bool(sv[-1] <= _RANK_TOL * scale)
+
+
+def _unstable_block(A: np.ndarray, B: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Project (A, B) on the quotient by A's stable invariant subspace.
+
+    With the ordered real Schur form A = U T U^T, stable eigenvalues (Re < -tol) first,
+    T = [[T11, T12], [0, T22]], the left eigenvectors of T for the eigenvalues of T22 are
+    [0, w2]: a mode of T22 is uncontrollable for (A, B) iff it is for (T22, (U^T B)_2). This
+    keeps the PBH tests to the (usually few) modes that matter.
+    """
+    T, U, k = scipy.linalg.schur(A, output="real", sort=lambda re, im: re < -tol)
+    return T[k:, k:], (U.T @ B)[k:, :]
+
+
 def check_stabilizable(A: np.ndarray, B: np.ndarray, *, what: str = "(A, Bu)") -> None:
     """Raise :class:`DesignError` naming the first uncontrollable mode with Re >= 0 (PBH test)."""
-    n = A.shape[0]
     scale = max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)))
-    for lam in np.linalg.eigvals(A):
-        if lam.real < -1e-9 * scale:
-            continue
-        M = np.hstack([lam * np.eye(n) - A, B.astype(complex)])
-        s = np.linalg.svd(M, compute_uv=False)
-        if s[-1] <= _RANK_TOL * scale * max(1.0, s[0] / scale):
+    T22, B2 = _unstable_block(A, B, 1e-9 * scale)
+    for lam in np.linalg.eigvals(T22) if T22.size else ():
+        if _pbh_rank_deficient(lam, T22, B2, scale):
             raise DesignError(
                 f"{what} is not stabilizable (Assumption 3.1): the mode at "
                 f"lambda = {_fmt_mode(lam)} is uncontrollable and not stable"

@@ -136,15 +136,21 @@ def preview_by_quadrature(d, x, w_of_s):
     SB = d.S @ d.model.Bw
     lam, V = np.linalg.eig(d.Acl.T)
     Vinv_SB = np.linalg.solve(V, SB)
-    decay = np.min(-lam.real)
-    edges = np.concatenate([[0.0], np.geomspace(1e-3 / decay, 80.0 / decay, 24)])
-    xg, wg = np.polynomial.legendre.leggauss(40)
-    v = np.zeros(d.model.n, dtype=complex)
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        s = 0.5 * (b - a) * xg + 0.5 * (b + a)
-        W = np.array([w_of_s(si) for si in s])  # (nodes, q)
-        Y = np.exp(np.outer(s, lam)) * (W @ Vinv_SB.T)  # (nodes, n): e^{Lambda s} V^-1 SB w
-        v += 0.5 * (b - a) * (V @ (wg @ Y))
+    decay, fastest = np.min(-lam.real), np.max(np.abs(lam))
+    # panels no longer than 2 / max|eig| (so e^{lambda s} is smooth on each) out to 80 of the
+    # slowest time constants, refined geometrically near s = 0
+    t_end = 80.0 / decay
+    edges = np.unique(np.concatenate([
+        np.geomspace(1e-3 / fastest, 2.0 / fastest, 12),
+        np.arange(0.0, t_end + 2.0 / fastest, 2.0 / fastest),
+    ]))
+    xg, wg = np.polynomial.legendre.leggauss(16)
+    a, b = edges[:-1, None], edges[1:, None]
+    s = (0.5 * (b - a) * xg + 0.5 * (b + a)).ravel()
+    weights = (0.5 * (b - a) * wg).ravel()
+    W = np.array([w_of_s(si) for si in s])  # (nodes, q)
+    Y = np.exp(np.outer(s, lam)) * (W @ Vinv_SB.T)  # (nodes, n): e^{Lambda s} V^-1 S Bw w(s)
+    v = V @ (weights @ Y)
     return d.Kx @ x + d.Kv @ v.real
 
 
@@ -160,7 +166,7 @@ def test_property_polynomial_disturbance_is_exact(sys_, seed):
     fact = np.array([float(np.prod(np.arange(1, k + 1))) for k in range(r + 1)])
 
     def w_of_s(s):
-        return sum(coeffs[k] * s**k / fact[k] for k in range(r + 1))
+        return sum(coeffs[k] * np.power(s, k) / fact[k] for k in range(r + 1))
 
     # derivatives at 0: w^{(i)}(0) = c_i
     x = rng.normal(size=G.n)
@@ -257,3 +263,12 @@ def test_no_warning_without_bandwidth(maglev_case):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         dobsym.dobc(maglev_case.model, 0.1, r=2)
+
+
+def test_not_stabilizable_complex_pair_among_stable_modes():
+    # an unstable oscillatory pair (0.3 +- 2j) that u cannot reach, beside reachable stable modes
+    A = scipy.linalg.block_diag([[-1.0, 4.0], [-4.0, -1.0]], [[0.3, 2.0], [-2.0, 0.3]], -5.0)
+    Bu = np.array([[1.0], [0.0], [0.0], [0.0], [1.0]])
+    G = DisturbedModel(A, Bu, np.ones((5, 1)))
+    with pytest.raises(DesignError, match=r"not stabilizable.*lambda = 0\.3[+-]2j"):
+        dobsym.dobc(G, 1.0)
