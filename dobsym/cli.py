@@ -27,6 +27,7 @@ __all__ = ["main", "REPRODUCERS"]
 #: name -> "module:function" of a study's ``reproduce(out_dir: Path, progress) -> str`` (the
 #: function writes its outputs into ``out_dir`` and returns the text table it printed).
 REPRODUCERS: dict[str, str] = {
+    "gains": "dobsym.cli:reproduce_gains",
     "maglev": "dobsym.examples.maglev:reproduce",
     "glucose": "dobsym.examples.glucose:reproduce",
     "stability": "dobsym.examples.coupled_scalar:reproduce",
@@ -72,6 +73,46 @@ def demo_text() -> str:
                        ("rejection", "K~_w (3.24)")):
         lines.append(f"{label:<12}{_fmt_row(ours[key]):<42}{_fmt_row(_MAGLEV_THESIS[key]):<30}")
     return "\n".join(lines)
+
+
+def reproduce_gains(out_dir: Path, *, progress: Callable[..., None] | None = None) -> str:
+    """Write the MAGLEV and glucose DOBC gains (Secs. 3.5.2, 3.6.1) beside the thesis' values.
+
+    Writes ``gains.md`` (the printed table) and ``gains.json`` (computed values only).
+    """
+    import json
+
+    from . import dobc, examples, rejection_gain
+
+    if progress:
+        progress(0.0, "MAGLEV")
+    text = demo_text()
+    g = examples.glucose()
+    gd = dobc(g.model, gamma=1e-4, R=1.0, r=2)
+    grej = rejection_gain(g.model, gd.Kx, g.model.Cz)
+    m = examples.maglev()
+    md = dobc(m.model, gamma=0.1, R=1.0, r=2)
+    mrej = rejection_gain(m.model, md.Kx, [0, 0, 1])
+    text += "\n\n" + "\n".join([
+        "Glucose DOBC (thesis Sec. 3.6.1): gamma = 1e-4, R = 1, r = 2",
+        f"{'gain':<12}{'dobsym':<42}{'thesis':<30}",
+        f"{'Kx':<12}{_fmt_row(gd.Kx[0]):<42}{'[-23.255, -22.434, -31920, 3.0263]':<30}",
+        f"{'K_w,0..2':<12}{_fmt_row([float(k[0, 0]) for k in gd.Kw]):<42}"
+        f"{'[1945.3, 3.495e5, 4.438e7]':<30}",
+        f"{'K~_w (3.29)':<12}{_fmt_row(grej[0]):<42}{'[25790]':<30}",
+    ])
+    data = {
+        "maglev": {"Kx": md.Kx.tolist(), "Kw": [k.tolist() for k in md.Kw],
+                   "rejection": mrej.tolist(), "are_residual": md.are_residual},
+        "glucose": {"Kx": gd.Kx.tolist(), "Kw": [k.tolist() for k in gd.Kw],
+                    "rejection": grej.tolist(), "are_residual": gd.are_residual},
+    }
+    out_dir = Path(out_dir)
+    (out_dir / "gains.json").write_text(json.dumps(data, indent=2))
+    (out_dir / "gains.md").write_text("```\n" + text + "\n```\n")
+    if progress:
+        progress(1.0, "done")
+    return text
 
 
 def _resolve(name: str) -> Callable[..., str] | None:

@@ -41,3 +41,13 @@ def test_unknown_command_exits_2(capsys):
         cli.main(["frobnicate"])
     assert exc.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_reproduce_gains_writes_files(tmp_path, capsys):
+    assert cli.main(["reproduce", "gains", "--out", str(tmp_path)]) == 0
+    import json
+
+    data = json.loads((tmp_path / "gains" / "gains.json").read_text())
+    assert abs(data["glucose"]["Kw"][0][0][0] - 1945.3) < 0.05  # thesis Sec. 3.6.1
+    assert abs(data["maglev"]["Kx"][0][2] - 40061) < 0.5  # thesis Sec. 3.5.2
+    assert "Glucose DOBC" in capsys.readouterr().out
