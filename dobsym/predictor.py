@@ -194,6 +194,16 @@ class ControlHistory:
             return ControlHistory(self.times, vals, end=max(e, t_))
         return ControlHistory(np.append(self.times, t_), np.vstack([self.values, u_]), end=e)
 
+    def since(self, t: float) -> ControlHistory:
+        """The record restricted to ``[t, end]`` (older pieces dropped): a sliding window for
+        long simulations, where :meth:`append` on an ever-growing record would cost O(N)."""
+        t_ = _check_time("t", t)
+        self._check_covers(t_, t_)
+        k = max(int(np.searchsorted(self.times, t_, side="right")) - 1, 0)
+        times = self.times[k:].copy()
+        times[0] = max(times[0], t_)
+        return ControlHistory(times, self.values[k:], end=self.end)
+
     def value(self, t: float) -> np.ndarray:
         """u(t) of the record (right-continuous ZOH)."""
         t_ = _check_time("t", t)
@@ -253,7 +263,7 @@ class _ControlIntegral:
         if hit is None:
             Phi = scipy.linalg.expm(model.A * horizon)
             hit = cls(model.A, model.Bu, model.delay, horizon, _frozen(Phi))
-            if len(_SHARED) >= 64:
+            if len(_SHARED) >= 16:
                 _SHARED.clear()
             _SHARED[key] = hit
         return hit
@@ -282,7 +292,9 @@ class _ControlIntegral:
         keys = [(tag, int(k)) for k in np.rint(taus * (2.0**40 / max(self.horizon, 1e-300)))]
         missing = {k: tau for k, tau in zip(keys, taus, strict=True) if k not in memo}
         if missing:
-            if len(memo) + len(missing) > _CACHE_MAX:
+            n = self.A.shape[0]
+            cap = int(min(_CACHE_MAX, max(256, 1e6 / (n * max(n, self.Bu.shape[1])))))
+            if len(memo) + len(missing) > cap:  # about 8 MB at most
                 memo.clear()
             vals = make(np.fromiter(missing.values(), float, len(missing)))
             for k, v in zip(missing, vals, strict=True):

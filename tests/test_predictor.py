@@ -579,3 +579,13 @@ def test_control_history_append_and_value():
     s0, s1, v = H2.segments(0.05, 0.15)
     assert np.allclose(s0, [0.05, 0.1]) and np.allclose(s1, [0.1, 0.15])
     assert np.allclose(v.ravel(), [1.0, 2.0])
+
+
+def test_control_history_since_keeps_the_window():
+    H = ControlHistory.sampled(np.arange(10.0), 0.1, t0=0.0)
+    W = H.since(0.45)
+    assert W.start == 0.45 and W.end == H.end and W.value(0.45)[0] == 4.0
+    P = dobsym.dobp(random_model(2, 1, 1, seed=2, delay=0.2), 0.3, r=1)
+    assert np.allclose(P.control_term(W, 0.7), P.control_term(H, 0.7), rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match=r"covers \[0, 1\]"):
+        H.since(1.5)

@@ -3,6 +3,9 @@
 ``x' = [[0, 1], [-9, 3]] x + [0, 1]^T u(t - h) + [0, 1]^T w(t)``, ``w = 3 sin(Omega t)``,
 ``x(0) = 0``, full-state measurement, controlled by ``u = -[45, 18] x_hat(t + Dt)`` (5.19) with
 ``Dt = h`` through a ZOH of period 0.05 s.
+
+:func:`predictor_study` runs the comparison of Sec. 5.4 (DOBP (5.16) against Léchappé et al.
+2015 and Sanz et al. 2016, Table 5.1) and :func:`reproduce` writes Tables 5.2-5.3 and Fig. 5.1.
 """
 
 from __future__ import annotations
