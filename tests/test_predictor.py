@@ -589,3 +589,13 @@ def test_control_history_since_keeps_the_window():
     assert np.allclose(P.control_term(W, 0.7), P.control_term(H, 0.7), rtol=0, atol=1e-15)
     with pytest.raises(ValueError, match=r"covers \[0, 1\]"):
         H.since(1.5)
+
+
+@pytest.mark.slow
+def test_table_5_2_window_to_infinity_equals_the_15_s_window():
+    # Table 5.2 states t + Dt in [Dt, inf): with T = 40 s the maxima are those of T = 15 s
+    # (measured identical to 4 digits for Omega = 0.5, 2, 4: the steady state is periodic).
+    long = predictor_study(0.5, 0.5, T=40.0)
+    short = predictor_study(0.5, 0.5, T=15.0)
+    for p in ("dobp", "lechappe", "sanz"):
+        assert long.max_error[p] == pytest.approx(short.max_error[p], rel=1e-3)
