@@ -13,6 +13,7 @@ with Phi = [(-Acl^T)^{-1} S Bw, ..., (-Acl^T)^{-(r+1)} S Bw]  (3.12).
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass, field
 
@@ -168,7 +169,12 @@ class DOBC:
         return ca.Function("dobc", [x, w], [u], ["x_hat", "w_r"], ["u"])
 
     def mu(self) -> float:
-        """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16).
+        """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16) (computed once, then cached)."""
+        return self._mu
+
+    @functools.cached_property
+    def _mu(self) -> float:
+        """mu of (3.16).
 
         Composite Simpson quadrature on 40 geometric panels spanning 1e-4 to 60 slowest time
         constants of Acl (the tail beyond is below e^{-60} relative), 256 intervals each; inside

@@ -200,32 +200,6 @@ def default_horizon(design: DOBC, *, tol: float = _HORIZON_TOL) -> float:
     return H  # pragma: no cover - only for absurdly non-normal Acl
 
 
-def _rule(H: float, lam_max: float, *, panels: int = 200) -> tuple[np.ndarray, np.ndarray]:
-    """Composite Gauss-Legendre nodes/weights on [0, H], graded towards 0 (fast modes)."""
-    h_min = min(1e-3 / max(lam_max, 1e-300), H / 1e4)
-    edges = np.unique(
-        np.concatenate([[0.0], np.geomspace(h_min, H, 40), np.linspace(0.0, H, panels + 1)])
-    )
-    a, b = edges[:-1, None], edges[1:, None]
-    nodes = 0.5 * (a + b) + 0.5 * (b - a) * _GL_X[None, :]
-    weights = 0.5 * (b - a) * _GL_W[None, :]
-    return nodes.ravel(), weights.ravel()
-
-
-def _mu(kernel: _Kernel, H: float) -> float:
-    """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16) by composite Gauss-Legendre on [0, H].
-
-    The tail beyond H is at most ||e^{Acl^T H}|| mu, hence the factor 1 / (1 - ||e^{Acl^T H}||);
-    the extra 1e-6 covers the quadrature error at the kinks of the 2-norm (measured 5e-7
-    relative on MAGLEV against the adaptive ``DOBC.mu``).
-    """
-    nodes, weights = _rule(H, kernel.lam_max)
-    K = kernel.at(nodes)
-    norms = np.linalg.norm(K, ord=2, axis=(1, 2))
-    eH = min(float(np.linalg.norm(kernel.expF(H), 2)), 0.5)
-    return float(weights @ norms) / (1.0 - eH) * (1.0 + 1e-6)
-
-
 def _linear_piece(F: np.ndarray, M: np.ndarray, h: float) -> tuple[np.ndarray, ...]:
     """Van Loan: e^{F h}, P1 = int_0^h e^{F s} M ds, P2 = int_0^h e^{F s} M s ds."""
     n, q = M.shape
@@ -404,7 +378,7 @@ def preview_control(
     else:
         v, err, w_sup = _v_callable(kernel, sig, t_, H)
         qerr = float(np.max(np.abs(design.Kv)) * err * n)
-    mu = _mu(kernel, default_horizon(design))
+    mu = design.mu() * (1.0 + 1e-6)  # margin for the quadrature of mu at the norm's kinks
     fb = design.Kx @ xv
     ff = design.Kv @ v
     for a in (fb, ff, v):
@@ -438,7 +412,7 @@ def _v_on_grid(design: DOBC, kernel: _Kernel, sig: Signal, tg: np.ndarray,
         # samples end at t_K: v(t_K) = 0 and the whole integral beyond is the tail
         w_sup = float(np.max(np.linalg.norm(sig.samples[1], axis=1)))
         V[-1] = 0.0
-        tail = _tail(design, kernel, 0.0, _mu(kernel, default_horizon(design)), w_sup)
+        tail = _tail(design, kernel, 0.0, design.mu() * (1.0 + 1e-6), w_sup)
     else:
         last = preview_control(design, np.zeros(design.model.n), sig, float(tg[-1]),
                                horizon=H)
