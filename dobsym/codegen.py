@@ -22,8 +22,9 @@ recorded closed-loop trace (:func:`record_trace`) through a C harness and compar
 Python/CasADi step. Double precision must agree to ``1e-12`` (relative to each signal's peak);
 single precision must stay within the first-order round-off bound of :func:`roundoff_bound`.
 
-The templates live in ``dobsym/templates/`` (shipped with the package); ``codegen/`` at the top
-of the repository holds the example model files of ``dobsym design`` and a guide to the files.
+The templates and the C-side test harness live at the top of the repository in
+``codegen/templates/`` (installed as the package data ``dobsym.templates``); ``codegen/`` also
+holds the example model files of ``dobsym design`` and a guide to the files.
 """
 
 from __future__ import annotations
@@ -203,7 +204,7 @@ def _check_controller(ctrl: object) -> Controller:
 
 
 def _template(name: str) -> str:
-    return resources.files("dobsym").joinpath("templates", name).read_text(encoding="utf-8")
+    return resources.files("dobsym.templates").joinpath(name).read_text(encoding="utf-8")
 
 
 def _fill(text: str, values: dict[str, str]) -> str:
