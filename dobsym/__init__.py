@@ -5,11 +5,12 @@ Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order E
 (Lemma 3.4.1), the DOBP (Thm 5.2.1) and the stability certificate (Thm 4.2.1).
 """
 
-from . import examples
+from . import examples, lmi
 from .codegen import CBuildError, CPackage, CVerification, generate_c, verify_c
 from .controller import Controller, controller
 from .dobc import DOBC, dobc, rejection_gain
 from .errors import DesignError, DobsymError, ModelError, SolverError
+from .lmi import ObserverLMI, lmi_observer_gain
 from .model import DisturbedModel, Linearization, linearize
 from .observer import ESO
 from .ocp import (
@@ -75,6 +76,9 @@ __all__ = [
     "examples",
     "linearize",
     "rejection_gain",
+    "lmi",
+    "ObserverLMI",
+    "lmi_observer_gain",
     "BackwardSweep",
     "ClosedLoopCost",
     "PreviewOCPSolution",
