@@ -525,7 +525,12 @@ def _place_mimo(A: np.ndarray, C: np.ndarray, lam: np.ndarray) -> np.ndarray:
     except ValueError as exc:
         raise DesignError(f"pole placement failed: {exc}") from exc
     L = np.asarray(res.gain_matrix).T
-    got = np.sort_complex(np.linalg.eigvals(A - L @ C))
-    if np.max(np.abs(got - np.sort_complex(lam))) > 1e-6 * max(1.0, float(np.max(np.abs(lam)))):
-        raise DesignError(f"pole placement failed: placed {got}, requested {lam}")
+    got = list(np.linalg.eigvals(A - L @ C))
+    tol = 1e-6 * max(1.0, float(np.max(np.abs(lam))))
+    for z in lam:  # match each requested pole to a distinct placed one
+        k = int(np.argmin([abs(z - g) for g in got]))
+        if abs(z - got[k]) > tol:
+            raise DesignError(f"pole placement failed: the pole {z:.6g} was placed at "
+                              f"{got[k]:.6g} at best")
+        got.pop(k)
     return L

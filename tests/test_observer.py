@@ -317,3 +317,11 @@ def test_property_decoupled_places_requested_poles(sys_):
 
 def test_casadi_types(maglev_eso):
     assert isinstance(maglev_eso.rhs_function(maglev_eso.bandwidth(20.0)), ca.Function)
+
+
+def test_full_place_with_shared_real_parts(maglev_eso):
+    # several poles with the same real part: sorting complex numbers is not a matching
+    poles = np.array([-22.5, -21.2, -19.9, -18.3, -21.5 + 3.6j, -21.5 - 3.6j, -19.9 + 4.8j,
+                      -19.9 - 4.8j, -19.9 + 4.4j, -19.9 - 4.4j, -18.9 + 3.2j, -18.9 - 3.2j])
+    L = maglev_eso.place(poles)
+    assert _same_poles(np.linalg.eigvals(maglev_eso.error_matrix(L)), poles, 1e-5)
