@@ -532,11 +532,12 @@ def lmi_observer_gain(
 
     Examples
     --------
+    >>> import numpy as np
     >>> import dobsym
     >>> from dobsym.lmi import Disk
     >>> case = dobsym.examples.delayed_oscillator()
     >>> eso = dobsym.ESO(case.model, 3)
-    >>> res = dobsym.lmi_observer_gain(eso, [[1, 0, 0, 0, 0, 0]], Disk(0, 40), delta=5.0)
+    >>> res = dobsym.lmi_observer_gain(eso, np.eye(eso.l), Disk(0, 40), delta=5.0)  # K = I
     >>> bool(all(z in Disk(0, 40) for z in res.eigenvalues))
     True
     """
