@@ -121,9 +121,10 @@ def test_maglev_accuracy_halving_tolerance_and_step(maglev_case):
 # --------------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def glucose_run(glucose_case):
-    return glucose_study(case=glucose_case)
+@pytest.fixture(scope="module", params=["lmi", "thesis"])
+def glucose_run(request, glucose_case):
+    # the ESO of Sec. 3.6.1 designed by the LMI (disk of radius 0.5), and the printed L
+    return glucose_study(case=glucose_case, observer=request.param)
 
 
 def test_glucose_r2_keeps_glucose_safe_with_lower_peak(glucose_run):
@@ -181,12 +182,15 @@ def test_glucose_r2_without_limit_shows_negative_lobe(glucose_run, glucose_case)
 
 def test_glucose_accuracy_halving_tolerance_and_step(glucose_case, glucose_run):
     names = ("dobc_r2", "rejection")
-    tight = glucose_study(case=glucose_case, names=names, rtol=5e-9, atol=5e-11)
+    obs = glucose_run.observer
+    tight = glucose_study(case=glucose_case, names=names, rtol=5e-9, atol=5e-11, observer=obs)
     for n in names:
         ch = _rel_change(dict(glucose_run.metrics[n]), dict(tight.metrics[n]))
         assert max(ch.values()) < 1e-3, ch
-    rk = glucose_study(case=glucose_case, names=names, integrator="rk", substeps=10)
-    rk2 = glucose_study(case=glucose_case, names=names, integrator="rk", substeps=20)
+    rk = glucose_study(case=glucose_case, names=names, integrator="rk", substeps=10,
+                       observer=obs)
+    rk2 = glucose_study(case=glucose_case, names=names, integrator="rk", substeps=20,
+                        observer=obs)
     for n in names:
         ch = _rel_change(dict(rk.metrics[n]), dict(rk2.metrics[n]))
         assert max(ch.values()) < 1e-3, ch

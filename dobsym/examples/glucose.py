@@ -167,10 +167,10 @@ OBSERVERS = ("thesis", "lmi")
 _GAMMA, _R = 1e-4, 1.0  # Sec. 3.6.1
 
 
-def observer_gain(eso: ESO, observer: str = "thesis") -> np.ndarray:
-    """The glucose ESO gain: ``"thesis"``, the printed L of Sec. 3.6.1; ``"lmi"``, Lemma 3.4.1
-    with the disk of radius 0.5 through ``dobsym.lmi_observer_gain`` (when available), for the
-    r = 2 DOBC gain K.
+def observer_gain(eso: ESO, observer: str = "lmi") -> np.ndarray:
+    """The glucose ESO gain: ``"lmi"`` (the default, as in Sec. 3.6.1), Lemma 3.4.1 with the
+    disk of radius 0.5 through :func:`dobsym.lmi_observer_gain` for the r = 2 DOBC gain K;
+    ``"thesis"``, the L printed in Sec. 3.6.1.
     """
     from .._validation import check_choice
 
@@ -179,19 +179,14 @@ def observer_gain(eso: ESO, observer: str = "thesis") -> np.ndarray:
         raise ValueError(f"the glucose gains are for the r = 2 ESO (l = 7, p = 1); got {eso!r}")
     if observer == "thesis":
         return np.array(THESIS_OBSERVER_GAIN)
-    import dobsym
-
-    if not hasattr(dobsym, "lmi_observer_gain"):
-        raise NotImplementedError("observer='lmi' needs dobsym.lmi_observer_gain (Lemma 3.4.1)")
     from ..dobc import dobc
-    from ..lmi import Disk  # type: ignore[import-not-found]
+    from ..lmi import Disk, lmi_observer_gain
 
     K = dobc(eso.model, _GAMMA, _R, r=2).K
-    res = dobsym.lmi_observer_gain(eso, K, Disk(0, 0.5))
-    return np.array(getattr(res, "L", res))
+    return np.array(lmi_observer_gain(eso, K, Disk(0, 0.5)).L)
 
 
-def controllers(case: CaseStudy | None = None, *, observer: str = "thesis",
+def controllers(case: CaseStudy | None = None, *, observer: str = "lmi",
                 Ts: float = GLUCOSE_TS) -> dict[str, Controller]:
     """The controllers of Fig. 3.6 on one r = 2 ESO (FOH, period ``Ts`` min).
 
@@ -255,7 +250,7 @@ class GlucoseStudy:
     metrics: Mapping[str, Mapping[str, float]]
 
 
-def run_study(*, observer: str = "thesis", case: CaseStudy | None = None,
+def run_study(*, observer: str = "lmi", case: CaseStudy | None = None,
               meals: Sequence[tuple[float, float]] = GLUCOSE_MEALS, integrator: str = "cvodes",
               rtol: float = 1e-8, atol: float = 1e-10, substeps: int = 10,
               names: tuple[str, ...] = CONTROLLERS) -> GlucoseStudy:
@@ -332,7 +327,8 @@ _METRIC_COLS = (("peak_glucose", "peak [mg/dl]"), ("min_glucose", "min [mg/dl]")
 def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = None) -> str:
     """Reproduce Sec. 3.6: Figs. 3.5-3.6 and the metrics table into ``out_dir``.
 
-    Writes ``fig_3_6_glucose.png`` (with Fig. 3.5 on top), ``fig_3_6_r2_without_limit.png``,
+    Runs the LMI-designed ESO (the main run) and the printed L (second run). Writes
+    ``fig_3_6_glucose.png`` (with Fig. 3.5 on top), ``fig_3_6_r2_without_limit.png``,
     ``glucose_metrics.md`` and ``glucose_metrics.json``; returns the Markdown table.
     """
     from .maglev import markdown_table
@@ -340,19 +336,27 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = progress if progress is not None else (lambda f, m="": None)
-    report(0.0, "simulating the day")
+    report(0.0, "simulating the day (LMI observer)")
     st = run_study()
-    report(0.7, "figures")
+    report(0.45, "simulating the day (printed L)")
+    st_thesis = run_study(observer="thesis", names=("rejection", "dobc_r0", "dobc_r2"))
+    report(0.8, "figures")
     study_figure(st).savefig(out / "fig_3_6_glucose.png", dpi=110)
     study_figure(st, names=("dobc_r2", "dobc_r2_unconstrained")).savefig(
         out / "fig_3_6_r2_without_limit.png", dpi=110)
-    rows = [[_LABELS[n], *[f"{st.metrics[n][k]:.4g}" for k, _ in _METRIC_COLS]]
-            for n in st.results]
-    table = markdown_table(["controller", *[h for _, h in _METRIC_COLS]], rows)
+
+    def table_of(study: GlucoseStudy) -> str:
+        rows = [[_LABELS[n], *[f"{study.metrics[n][k]:.4g}" for k, _ in _METRIC_COLS]]
+                for n in study.results]
+        return markdown_table(["controller", *[h for _, h in _METRIC_COLS]], rows)
+
     text = ("Glucose control, thesis Sec. 3.6 (model (3.26), patient 1, 24 h, meals at 8, 14, "
-            "22 h)\n\n" + table)
+            "22 h)\n\nESO gain by the LMI of Lemma 3.4.1 (disk of radius 0.5):\n\n"
+            + table_of(st) + "\n\nSecond run, with the L printed in Sec. 3.6.1:\n\n"
+            + table_of(st_thesis))
     (out / "glucose_metrics.md").write_text(text + "\n")
-    data = [{"controller": n, **dict(st.metrics[n])} for n in st.results]
+    data = [{"observer": obs, "controller": n, **dict(study.metrics[n])}
+            for obs, study in (("lmi", st), ("thesis_L", st_thesis)) for n in study.results]
     (out / "glucose_metrics.json").write_text(json.dumps(data, indent=2) + "\n")
     report(1.0, "done")
     return text
