@@ -25,12 +25,26 @@ Function: the step over one sampling period (plant integration with the held inp
 ``controller.step``) repeated by ``mapaccum`` over the horizon. A state that leaves its ``bounds``
 or becomes non-finite freezes the loop (the integrator is no longer called) and
 :class:`SimulationDiverged` reports when and which state left which bound.
+
+With RK4 the step is one expanded SX Function, which ``compile=True`` (or a compiler command)
+JIT-compiles to C with CasADi's shell compiler (``-O2``): the same operations in the same order,
+without the virtual machine's per-operation overhead. The compiled code is cached for the
+process (keyed on the serialized step and the compiler), so repeated runs of the same loop
+compile once; the temporary ``.c``/``.so`` files live in a private temporary directory that is
+removed after loading. CVODES cannot be generated as C and always runs in the virtual machine.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shlex
+import shutil
+import tempfile
+import time
+import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
@@ -45,6 +59,10 @@ __all__ = ["SimulationDiverged", "SimulationResult", "simulate"]
 
 _INTEGRATORS = ("cvodes", "rk")
 _CHUNK = 2000  # steps per compiled mapaccum call
+_JIT_FLAGS = ("-O2",)
+# (compiler, sha256 of the step) -> (compiled step, its mapaccum loops by length)
+_JIT_CACHE: dict[tuple[str, str], tuple[ca.Function, dict[int, ca.Function]]] = {}
+_JIT_CACHE_SIZE = 16
 
 
 class SimulationDiverged(SolverError):
@@ -113,6 +131,11 @@ class SimulationResult:
         known (given or from ``controller.design``).
     state_names : tuple of str
     time_unit : str
+    diagnostics : Mapping[str, object]
+        How the run was made: ``integrator`` (method and tolerance), ``compiled`` (whether the
+        step ran as JIT-compiled C), ``build_time`` (building the CasADi Functions and the
+        mapaccum loops, s), ``compile_time`` (C generation and compilation, s; 0 when cached or
+        not compiled) and ``run_time`` (the loop itself, s).
     """
 
     t: np.ndarray
@@ -131,6 +154,7 @@ class SimulationResult:
     metrics: Mapping[str, float]
     state_names: tuple[str, ...]
     time_unit: str = "s"
+    diagnostics: Mapping[str, object] = field(default_factory=lambda: MappingProxyType({}))
 
     @property
     def u_abs(self) -> np.ndarray:
@@ -294,6 +318,55 @@ def _guard(plugin: str, integ: ca.Function, hold: ca.Function, alive: ca.MX,
     return [ca.if_else(alive, ai, bi) for ai, bi in zip(a, b, strict=True)]
 
 
+def _resolve_compiler(compile: bool | str) -> str | None:
+    """The compiler command of the ``compile`` option (None: run in the virtual machine)."""
+    if isinstance(compile, bool):
+        return (os.environ.get("CC") or "gcc").strip() if compile else None
+    if isinstance(compile, str) and compile.strip():
+        return compile.strip()
+    raise TypeError(f"compile must be True, False or a C compiler command (str); got "
+                    f"{compile!r}")
+
+
+def _jit(fn: ca.Function, compiler: str) -> tuple[ca.Function, dict[int, ca.Function], float,
+                                                 str | None]:
+    """JIT-compile the SX Function ``fn`` with ``compiler`` (CasADi shell compiler, -O2).
+
+    Returns ``(function, loops, seconds, failure)``, ``loops`` the (cached) mapaccum Functions
+    of the compiled step by length; on failure ``fn`` itself, no loops and the reason. The
+    result is cached per process on (compiler, serialized ``fn``). Sources and objects are
+    written to a fresh temporary directory (no collision between parallel or repeated runs),
+    removed once the library is loaded.
+    """
+    key = (compiler, hashlib.sha256(fn.serialize().encode()).hexdigest())
+    if key in _JIT_CACHE:
+        return (*_JIT_CACHE[key], 0.0, None)
+    try:
+        words = shlex.split(compiler)
+    except ValueError:
+        words = []
+    if not words or shutil.which(words[0]) is None:
+        return fn, {}, 0.0, f"the C compiler {compiler!r} was not found"
+    t0 = time.perf_counter()
+    tmp = tempfile.mkdtemp(prefix="dobsym_jit_")
+    try:
+        sx = fn.sx_in()
+        opts = {"jit": True, "compiler": "shell", "jit_name": fn.name(), "jit_cleanup": False,
+                "jit_temp_suffix": True,
+                "jit_options": {"compiler": compiler, "flags": list(_JIT_FLAGS),
+                                "verbose": False, "directory": tmp + os.sep, "cleanup": False}}
+        out = ca.Function(fn.name(), sx, fn.call(sx), fn.name_in(), fn.name_out(), opts)
+    except RuntimeError as exc:
+        lines = [ln for ln in str(exc).strip().splitlines() if ln.strip()]
+        return fn, {}, time.perf_counter() - t0, (lines[-1] if lines else "compilation failed")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # the loaded library stays mapped
+    if len(_JIT_CACHE) >= _JIT_CACHE_SIZE:
+        _JIT_CACHE.pop(next(iter(_JIT_CACHE)))
+    _JIT_CACHE[key] = (out, {})
+    return out, _JIT_CACHE[key][1], time.perf_counter() - t0, None
+
+
 def simulate(
     plant: object,
     controller: Controller,
@@ -318,6 +391,7 @@ def simulate(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     substeps: int = 10,
+    compile: bool | str = False,
     time_unit: str = "s",
 ) -> SimulationResult:
     """Simulate a nonlinear plant in closed loop with an ESO + DOBC controller (3.17).
@@ -362,6 +436,13 @@ def simulate(
         Output grid of a continuous controller (default ``t_final / 1000``).
     integrator : {"cvodes", "rk"}
         CVODES with ``rtol``/``atol``, or fixed-step RK4 with ``substeps`` steps per period.
+    compile : bool or str
+        JIT-compile the RK4 loop step to C (same trajectory, several times faster per step;
+        compiling costs about half a second once per loop and process). ``True`` uses ``$CC``
+        or ``gcc``; a string is the compiler command (``"clang"``, ``"/usr/bin/gcc-12"``).
+        Default False: the CasADi virtual machine, no compiler needed. When the compiler is
+        missing or fails, a RuntimeWarning is issued and the run continues uncompiled
+        (``result.diagnostics["compiled"]`` tells). Only with ``integrator="rk"``.
     time_unit : str
         Label of the time axis in plots.
 
@@ -378,6 +459,7 @@ def simulate(
     """
     from .examples._base import CaseStudy
 
+    t_start = time.perf_counter()
     if not isinstance(controller, Controller):
         raise TypeError(f"controller must be a dobsym Controller; got {type(controller).__name__}")
     eso = controller.eso
@@ -405,6 +487,10 @@ def simulate(
     atol_ = check_positive("atol", atol)
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
+    compiler = _resolve_compiler(compile)
+    if compiler is not None and integrator != "rk":
+        raise ValueError("compile needs integrator='rk': CVODES cannot be generated as C "
+                         "(use compile=False, or integrator='rk' with enough substeps)")
 
     def _vec(name: str, v: object, size: int, default: np.ndarray) -> np.ndarray:
         return default.copy() if v is None else as_vector(name, v, size=size, error=ValueError)
@@ -582,6 +668,14 @@ def simulate(
     sample_f = ca.Function("closed_loop_sample", [S, tk], [samp], ["s", "t_k"], ["sample"])
     if plugin == "rk":  # all explicit: one SX Function per step (no virtual-machine calls)
         step_f = step_f.expand()
+    t_compile, why = 0.0, None
+    loops: dict[int, ca.Function] = {}
+    if compiler is not None:
+        step_f, loops, t_compile, why = _jit(step_f, compiler)
+        if why is not None:
+            warnings.warn(f"compile: could not JIT-compile the loop ({why}); running it "
+                          "uncompiled", RuntimeWarning, stacklevel=2)
+    compiled = compiler is not None and why is None
 
     # --- initial carried state -------------------------------------------------------------------
     e0 = None if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l, error=ValueError)
@@ -597,40 +691,57 @@ def simulate(
 
     # mapaccum over chunks of at most _CHUNK steps (building one mapaccum over a very long
     # horizon costs more than running it); the run stops after a chunk with a dead state.
+    # Each chunk is evaluated through a FunctionBuffer straight into numpy arrays (a DM output
+    # would be converted element by element); CasADi's layout is column-major, so an (nk, rows)
+    # C-ordered array is the (rows, nk) output, time-major.
     C = min(N, _CHUNK)
-    loops = {C: step_f.mapaccum("closed_loop", C)}
+    if C not in loops:
+        loops[C] = step_f.mapaccum("closed_loop", C)
+    t_loop = time.perf_counter()
     failure: str | None = None
     st_parts, smp_parts, q_parts = [s0[:, None]], [], []
-    s_k = ca.DM(s0)
+    s_k = np.ascontiguousarray(s0, dtype=float)
+    nsmp = step_f.numel_out(1)
     dead = False
     for k0 in range(0, N, C):
         nk = min(C, N - k0)
         if nk not in loops:
             loops[nk] = step_f.mapaccum("closed_loop_rest", nk)
+        t_row = np.ascontiguousarray(t_grid[k0:k0 + nk])
+        S_c, smp_c, q_c = np.empty((nk, ns)), np.empty((nk, nsmp)), np.empty((nk, nquad))
+        buf, evaluate = loops[nk].buffer()
+        for i, a in enumerate((s_k, t_row)):
+            buf.set_arg(i, memoryview(a))
+        for i, a in enumerate((S_c, smp_c, q_c)):
+            buf.set_res(i, memoryview(a))
         try:
-            S_c, smp_c, q_c = loops[nk](s_k, ca.DM(t_grid[k0:k0 + nk]).T)
+            evaluate()
+            if buf.ret() != 0:  # rerun through the ordinary call to get the error message
+                loops[nk](s_k, t_row)
+                raise RuntimeError("the integrator failed")
         except RuntimeError as exc:
             # The integrator itself failed inside a period: replay this chunk step by step.
             failure = str(exc).strip().splitlines()[-1]
+            s_d = ca.DM(s_k)
             for k in range(k0, k0 + nk):
                 try:
-                    s_n, smp, qq = step_f(s_k, t_grid[k])
+                    s_n, smp, qq = step_f(s_d, t_grid[k])
                 except RuntimeError:
-                    smp_parts.append(np.array(sample_f(s_k, t_grid[k])))
+                    smp_parts.append(np.array(sample_f(s_d, t_grid[k])))
                     break
                 smp_parts.append(np.array(smp))
                 q_parts.append(np.array(qq))
-                s_k = s_n
-                st_parts.append(np.array(s_k))
+                s_d = s_n
+                st_parts.append(np.array(s_d))
             break
-        smp_np = np.array(smp_c)
-        st_parts.append(np.array(S_c))
-        smp_parts.append(smp_np)
-        q_parts.append(np.array(q_c))
-        s_k = S_c[:, -1]
-        if np.any(smp_np[-1, :] < 0.5):
+        st_parts.append(S_c.T)
+        smp_parts.append(smp_c.T)
+        q_parts.append(q_c.T)
+        s_k = np.ascontiguousarray(S_c[-1])
+        if np.any(smp_c[:, -1] < 0.5):
             dead = True
             break
+    t_run = time.perf_counter() - t_loop
     states = np.hstack(st_parts)
     samples = np.hstack(smp_parts)
     quads = np.hstack(q_parts) if q_parts else np.zeros((nquad, 0))
@@ -679,6 +790,11 @@ def simulate(
         eta_hat=ro(eh_a), x_hat=ro(eh_a[:, :n]), w_hat=ro(eh_a[:, n:].reshape(-1, r + 1, q)),
         z=ro(z_a), d=ro(d_a), x_op=ro(xop), u_op=ro(uop), Ts=controller.Ts,
         metrics=MappingProxyType(metrics), state_names=names, time_unit=time_unit,
+        diagnostics=MappingProxyType({
+            "integrator": (f"CVODES (BDF, rtol={rtol_:g}, atol={atol_:g})" if plugin == "cvodes"
+                           else f"RK4 (fixed step, {int(substeps)} steps per period)"),
+            "compiled": compiled, "build_time": t_loop - t_start - t_compile,
+            "compile_time": t_compile, "run_time": t_run}),
     )
     if failure is not None:
         k = K_rows - 1
