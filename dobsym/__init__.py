@@ -7,7 +7,7 @@ Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order E
 
 from . import examples, lmi
 from .codegen import CBuildError, CPackage, CVerification, generate_c, verify_c
-from .controller import Controller, controller
+from .controller import Controller, PredictorController, controller, predictor_controller
 from .dobc import DOBC, dobc, rejection_gain
 from .errors import DesignError, DobsymError, ModelError, SolverError
 from .lmi import ObserverLMI, lmi_observer_gain
@@ -72,6 +72,8 @@ __all__ = [
     "ModelError",
     "SolverError",
     "controller",
+    "PredictorController",
+    "predictor_controller",
     "dobc",
     "examples",
     "linearize",

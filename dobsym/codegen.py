@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from ._validation import as_vector, check_choice, check_nonneg_int
-from .controller import Controller
+from .controller import Controller, PredictorController
 from .errors import DobsymError
 
 __all__ = [
@@ -104,7 +104,8 @@ class CPackage:
     function : str
         Name of the CasADi Function the C was generated from (``controller.step.name()``).
     nx, ny, nu : int
-        Sizes of the carried state eta (l), of y (p) and of u (m).
+        Sizes of the carried state eta (``controller.state_size``: l, or l + d m with the input
+        buffer of a :class:`~dobsym.controller.PredictorController`), of y (p) and of u (m).
     work_reals : int
         Size of the real work array of the step (``sz_w``), on the stack.
     n_instructions : int
@@ -137,9 +138,9 @@ class ClosedLoopTrace:
     w: np.ndarray  # (N, q) disturbance held over [t_k, t_k+1)
     y: np.ndarray  # (N, p)
     u_prev: np.ndarray  # (N, m)
-    eta: np.ndarray  # (N, l)
+    eta: np.ndarray  # (N, state_size): l, or l + d m for a PredictorController
     u: np.ndarray  # (N, m)
-    eta_next: np.ndarray  # (N, l)
+    eta_next: np.ndarray  # (N, state_size)
     saturated: np.ndarray  # (N,) bool
 
 
@@ -193,9 +194,13 @@ def _check_name(name: object) -> str:
     return name
 
 
-def _check_controller(ctrl: object) -> Controller:
-    if not isinstance(ctrl, Controller):
-        raise TypeError(f"controller must be a dobsym Controller; got {type(ctrl).__name__}")
+AnyController = Controller | PredictorController
+
+
+def _check_controller(ctrl: object) -> AnyController:
+    if not isinstance(ctrl, (Controller, PredictorController)):
+        raise TypeError("controller must be a dobsym Controller or PredictorController; got "
+                        f"{type(ctrl).__name__}")
     if ctrl.step is None or ctrl.discrete is None:
         raise ValueError(
             "generate_c needs a sampled controller: build it with dobsym.controller(..., Ts=...)"
@@ -210,6 +215,73 @@ def _template(name: str) -> str:
 def _fill(text: str, values: dict[str, str]) -> str:
     out = re.sub(r"@([A-Z_]+)@", lambda m: values[m.group(1)], text)
     return out
+
+
+def _docs(ctrl: AnyController, d: object) -> dict[str, str]:
+    """The controller-specific text of the header and README (already filled)."""
+    r, Ts, meth = ctrl.eso.r, f"{d.Ts:.17g}", d.method.upper()
+    lim = f"u_min = {_fmt_limits(ctrl.u_min)}, u_max = {_fmt_limits(ctrl.u_max)}"
+    if isinstance(ctrl, PredictorController):
+        dl, N, l, m = ctrl.delay_samples, ctrl.horizon_samples, ctrl.eso.l, ctrl.eso.m
+        h, Dt = f"{ctrl.predictor.delay:.17g}", f"{ctrl.predictor.horizon:.17g}"
+        z = ("x_hat(t_k + Dt)" if ctrl.K.shape[1] == ctrl.eso.n
+             else "[x_hat; w_hat_r](t_k + Dt)")
+        header = [
+            f"Controller for an input delay h = {h} ({dl} samples): high-order ESO (5.14a)",
+            f"with r = {r}, fed u(t - h), sampled at Ts = {Ts} ({meth} hold on y); the DOBP",
+            "prediction (5.14b)/(5.16) x_hat(t_k + Dt) = Psi(Dt) eta_hat + sum_j Gamma_u,j",
+            f"u_(k-d+j), Dt = {Dt} ({N} samples, Thm 5.2.1), and the law",
+            f"u = clamp(K {z}, u_min, u_max) (5.19).",
+            f"Carried state eta = [zeta ({l}); u_(k-1-d), ..., u_(k-2) ({dl} x {m}, oldest",
+            "first)]: the causal ESO state, then the past inputs the delay still holds.",
+        ]
+        steps = [
+            "1. estimate  `eta_hat = zeta + Gamma_u u_(k-1-d) + Gamma_2 y_k`  (high-order ESO "
+            "(5.14a)",
+            f"   fed the delayed input; exact {meth} discretization; "
+            f"`eta_hat = [x_hat; w_hat; w_hat'; ...]`, r = {r}),",
+            "2. predict   `x_hat(t_k + Dt) = Psi(Dt) eta_hat + sum_j Gamma_u,j u_(k-d+j)`, "
+            f"j = 0..{N - 1}",
+            f"   (DOBP (5.14b)/(5.16), Dt = {Dt}, input delay h = {h} = {dl} samples),",
+            f"3. control   `u_k = clamp(K {z}, u_min, u_max)`  (FSA law (5.19)),",
+            f"   limits: {lim},",
+            "4. propagate `zeta = Phi eta_hat + (Gamma_1 - Gamma_2) y_k`, shift the input "
+            "buffer",
+            "   (drop u_(k-1-d), append u_prev), remember `u_prev = u_k`.",
+            "",
+            f"The carried state is `eta = [zeta ({l}); u_(k-1-d), ..., u_(k-2)]` ({dl} inputs "
+            f"of {m},",
+            "oldest first): `Controller.initial_state(eta_hat0, u_history=...)` builds it.",
+        ]
+        nx_doc = (f"size of the carried state eta: ESO state (l = {l}) + {dl} past inputs of "
+                  f"{m} (h / Ts)")
+        title = "ESO + DOBP predictor-based controller"
+    else:
+        header = [
+            f"Controller: high-order ESO (3.17a) with r = {r}, sampled at Ts = {Ts} ({meth} "
+            "hold on y),",
+            "and the DOBC law u = clamp(K eta_hat, u_min, u_max) (3.17b), K = [Kx, Kv Phi] "
+            "(Thm 3.3.1).",
+        ]
+        steps = [
+            "1. estimate  `eta_hat = eta + Gamma_u u_prev + Gamma_2 y_k`  (high-order ESO "
+            "(3.17a),",
+            f"   exact {meth} discretization; `eta_hat = [x_hat; w_hat; w_hat'; ...]`, "
+            f"r = {r}),",
+            "2. control   `u_k = clamp(K eta_hat, u_min, u_max)`  (DOBC law (3.17b), "
+            "`K = [Kx, Kv Phi]`),",
+            f"   limits: {lim},",
+            "3. propagate `eta = Phi eta_hat + (Gamma_1 - Gamma_2) y_k`, remember "
+            "`u_prev = u_k`.",
+        ]
+        nx_doc = "size of the carried observer state eta (l = n + (r+1) q)"
+        title = "ESO + DOBC controller"
+    return {
+        "TITLE": title,
+        "HEADER_DOC": "\n".join(f" * {line}" for line in header),
+        "NX_DOC": nx_doc,
+        "README_STEPS": "\n".join(steps),
+    }
 
 
 def _fmt_limits(v: np.ndarray | None) -> str:
@@ -278,7 +350,7 @@ def generate_c(
         "METHOD": d.method.upper(),
         "PRECISION": precision,
         "CTYPE": _CTYPE[precision],
-        "NX": str(ctrl.eso.l),
+        "NX": str(ctrl.state_size),
         "NY": str(ctrl.eso.p),
         "NU": str(ctrl.eso.m),
         "SZ_ARG": str(max(1, int(step.sz_arg()))),
@@ -288,6 +360,7 @@ def generate_c(
         "U_MIN": _fmt_limits(ctrl.u_min),
         "U_MAX": _fmt_limits(ctrl.u_max),
         "PRECISION_NOTE": prec_note,
+        **_docs(ctrl, d),
     }
     targets = {
         "wrapper.h.in": f"{name}.h",
@@ -304,7 +377,7 @@ def generate_c(
     files.append(out / src)
     return CPackage(
         name=name, out_dir=out, precision=precision, files=tuple(files), function=step.name(),
-        nx=ctrl.eso.l, ny=ctrl.eso.p, nu=ctrl.eso.m, work_reals=int(step.sz_w()),
+        nx=ctrl.state_size, ny=ctrl.eso.p, nu=ctrl.eso.m, work_reals=int(step.sz_w()),
         n_instructions=int(step.n_instructions()),
     )
 
@@ -347,7 +420,9 @@ def record_trace(
     """Run the sampled controller in closed loop with its linear design model (2.8).
 
     The plant ``x' = A x + Bu u + Bw w`` is discretized exactly with u and w held over each
-    period; ``y_k = Cy x_k`` (plus white noise of standard deviation ``noise``); the controller
+    period; for a :class:`~dobsym.controller.PredictorController` the plant sees the input
+    delayed by h = d Ts (5.1), ``u(t) = u_{k-d}`` on [t_k, t_{k+1}) (zero before t = 0);
+    ``y_k = Cy x_k`` (plus white noise of standard deviation ``noise``); the controller
     ``step`` closes the loop, fed the input it applied. The default disturbance is a smooth step
     at 10 % of the horizon plus a sinusoid of three periods per horizon in every channel.
     """
@@ -356,7 +431,9 @@ def record_trace(
     if N == 0:
         raise ValueError("steps must be at least 1; got 0")
     model = ctrl.eso.model
-    n, m, q, p, l = model.n, model.m, model.q, model.p, ctrl.eso.l
+    n, m, q, p, l = model.n, model.m, model.q, model.p, ctrl.state_size
+    pc = isinstance(ctrl, PredictorController)
+    register = [np.zeros(m) for _ in range(ctrl.delay_samples if pc else 0)]
     Ts = ctrl.Ts
     Ad, Bd = _zoh(model.A, np.hstack([model.Bu, model.Bw]), Ts)
     wfun = disturbance if disturbance is not None else _default_disturbance(N * Ts, q)
@@ -371,12 +448,16 @@ def record_trace(
                       size=q, error=ValueError)
         y = model.Cy @ x + (noise * rng.standard_normal(p) if noise else 0.0)
         eta_next, u = (np.asarray(v, dtype=float).reshape(-1) for v in ctrl.step(eta, y, u_prev))
-        u_raw = ctrl.K @ np.asarray(ctrl.estimate(eta, y, u_prev), dtype=float).reshape(-1)
+        if pc:
+            u_raw = np.asarray(ctrl.law(eta, y, u_prev), dtype=float).reshape(-1)
+        else:
+            u_raw = ctrl.K @ np.asarray(ctrl.estimate(eta, y, u_prev), dtype=float).reshape(-1)
         for key, val in (("t", t), ("x", x), ("w", w), ("y", y), ("u_prev", u_prev),
                          ("eta", eta), ("u", u), ("eta_next", eta_next)):
             out[key].append(val)
         out["sat"].append(bool(np.any(np.abs(u - u_raw) > 1e-12 * (1 + np.abs(u_raw)))))
-        x = Ad @ x + Bd @ np.concatenate([u, w])
+        register.append(u)
+        x = Ad @ x + Bd @ np.concatenate([register.pop(0), w])
         eta, u_prev = eta_next, u
     arrays = {k: np.array(v) for k, v in out.items()}
     for a in arrays.values():
@@ -432,6 +513,8 @@ def roundoff_bound(
     check_choice("precision", precision, ("double", "float"))
     ctrl = _check_controller(controller)
     eps = _UNIT_ROUNDOFF[precision] + _UNIT_ROUNDOFF["double"]
+    if isinstance(ctrl, PredictorController):
+        return _predictor_roundoff_bound(ctrl, trace, eps)
     d = ctrl.discrete
     l, m, p = ctrl.eso.l, ctrl.eso.m, ctrl.eso.p
     Phi, Gu, G2 = d.Phi, d.Gamma_u, d.Gamma_2
@@ -448,6 +531,56 @@ def roundoff_bound(
         if lim is not None:
             du = du + eps * np.abs(lim)
     return du, E
+
+
+def _predictor_roundoff_bound(
+    ctrl: PredictorController, trace: ClosedLoopTrace, eps: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`roundoff_bound` for the ESO + DOBP step: the ESO part as above with the delayed
+    input v_k = u_{k-1-d} in place of u_prev; the input buffer only copies (rounded) inputs; the
+    prediction x_pred = Psi eta_hat + sum_j G_j u_j is a sum of l + N m products, to which the
+    propagated estimate error adds |Psi| |e_hat|, and u = clamp(K z) one more sum."""
+    d = ctrl.discrete
+    l, m, p, n = ctrl.eso.l, ctrl.eso.m, ctrl.eso.p, ctrl.eso.n
+    D, N = ctrl.delay_samples, ctrl.horizon_samples
+    Phi, Gu, G2 = d.Phi, d.Gamma_u, d.Gamma_2
+    Gy = d.Gamma_1 - d.Gamma_2
+    aPhi, aGu, aG2, aGy = (np.abs(M) for M in (Phi, Gu, G2, Gy))
+    zeta = trace.eta[:, :l]
+    window = np.concatenate([trace.eta[:, l:].reshape(-1, D, m), trace.u_prev[:, None, :]],
+                            axis=1)  # (T, d + 1, m): u_{k-1-d}, ..., u_{k-1}
+    v = window[:, 0]
+    eta_hat = zeta + v @ Gu.T + trace.y @ G2.T
+    mag1 = np.abs(zeta) + np.abs(v) @ aGu.T + np.abs(trace.y) @ aG2.T
+    d1 = _gamma(1 + m + p + 2, eps) * mag1 + np.abs(v) @ aGu.T * eps  # v rounded to the type
+    d2 = _gamma(l + p + 2, eps) * (np.abs(eta_hat) @ aPhi.T + np.abs(trace.y) @ aGy.T)
+    E = _abs_power_sum(Phi) @ (d1 @ aPhi.T + d2).max(axis=0)
+    e_hat = E + d1.max(axis=0)  # bound on the error of eta_hat (l,)
+    P = ctrl.predictor
+    aPsi = np.abs(P.Psi)
+    aG = np.abs(P.input_gains(ctrl.Ts))  # (N, n, m)
+    U = window[:, 1 : N + 1]  # (T, N, m)
+    mag_x = np.abs(eta_hat) @ aPsi.T + np.einsum("jnm,tjm->tn", aG, np.abs(U))
+    e_x = aPsi @ e_hat + _gamma(l + N * m + 2, eps) * mag_x.max(axis=0) \
+        + eps * np.einsum("jnm,jm->n", aG, np.abs(U).max(axis=0))
+    x_pred = eta_hat @ P.Psi.T + np.einsum("jnm,tjm->tn", P.input_gains(ctrl.Ts), U)
+    if ctrl.K.shape[1] == n:
+        e_z, z = e_x, x_pred
+    else:
+        import scipy.linalg
+
+        ahead = scipy.linalg.expm(ctrl.eso.A[n:, n:] * P.horizon)
+        e_z = np.concatenate([e_x, np.abs(ahead) @ e_hat[n:]
+                              + _gamma(l - n + 2, eps) * (np.abs(eta_hat[:, n:])
+                                                          @ np.abs(ahead).T).max(axis=0)])
+        z = np.hstack([x_pred, eta_hat[:, n:] @ ahead.T])
+    aK = np.abs(ctrl.K)
+    du = aK @ e_z + _gamma(ctrl.K.shape[1] + 2, eps) * (np.abs(z) @ aK.T).max(axis=0)
+    for lim in (ctrl.u_min, ctrl.u_max):
+        if lim is not None:
+            du = du + eps * np.abs(lim)
+    be_buf = np.tile(eps * np.abs(trace.u_prev).max(axis=0), D)
+    return du, np.concatenate([E, be_buf])
 
 
 # --------------------------------------------------------------------------- build and run
