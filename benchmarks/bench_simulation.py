@@ -6,8 +6,18 @@
 * the same MAGLEV closed loop with python-control's ``input_output_response`` (continuous-time
   ESO + DOBC, since python-control does not interconnect a continuous plant with a discrete
   controller; output on the same 1 ms grid);
-* a plain Python per-step loop: the same CVODES plant integrator and the same controller step
-  Function, called from Python 20 000 times.
+* a plain Python per-step loop: the same plant-integration Function over one period as the
+  compiled loop (built by the same ``dobsym.simulate`` helpers, same integrator, tolerances and
+  quadratures; JIT-compiled in the same way when the compiled loop is) and the same
+  ``controller.step`` Function, called from Python 20 000 times.
+
+Each dobsym configuration is reported with its integrator and tolerance: CVODES (adaptive BDF,
+rtol 1e-8, atol 1e-10, the default) and fixed-step RK4 (4 steps per 1 ms period), the latter
+in the CasADi virtual machine and JIT-compiled (``compile=True``). Times are split as reported
+by ``result.diagnostics``: building the Functions, compiling them (first call only; the
+compiled step is cached per process) and running the loop. Ratios are given for the loop
+alone and for the whole ``simulate`` call (best of 3; of 2 for the Python loop and
+python-control, which take seconds).
 
 Run: ``python benchmarks/bench_simulation.py`` (python-control from the ``[bench]`` extra).
 """
@@ -33,28 +43,51 @@ def _timed(fn, repeat: int = 1) -> tuple[float, object]:
     return best, out
 
 
+def _segment_function(case, ctl, integrator: str, substeps: int, compile: bool) -> ca.Function:
+    """The plant integration over one period as dobsym.simulate builds it (time scaled to
+    [0, 1], p = (u, t0, h), the same quadratures), compiled as the loop is."""
+    from dobsym.simulate import _jit, _segment
+
+    x, ua = ca.SX.sym("x", 3), ca.SX.sym("ua", 1)
+    t0, h, tau = ca.SX.sym("t0"), ca.SX.sym("h"), ca.SX.sym("tau")
+    ode = h * case.plant(x, ca.DM(case.u_op) + ua, rail_sine_velocity(t0 + h * tau))
+    z = case.h(x) - case.h(ca.DM(case.x_op))
+    R = ca.DM(ctl.design.R)
+    quad = h * ca.vertcat(z**2, ua**2, ca.mtimes([ua.T, R, ua]), ua)
+    dae = {"x": x, "p": ca.vertcat(ua, t0, h), "t": tau, "ode": ode, "quad": quad}
+    opts = ({"abstol": 1e-10, "reltol": 1e-8, "max_num_steps": 100000,
+             "disable_internal_warnings": True} if integrator == "cvodes" else {})
+    seg = _segment(dae, integrator, opts, substeps)
+    if compile:
+        seg, _, _, why = _jit(seg, "gcc")
+        if why is not None:
+            raise RuntimeError(why)
+    return seg
+
+
 def main() -> None:
     case = dobsym.examples.maglev()
     ctl = controllers(case)["dobc_r2"]
     T, Ts = 20.0, 1e-3
     N = int(round(T / Ts))
     kw = {"exogenous": rail_sine_velocity, "bounds": {2: (0.001, 0.05)}}
-
-    t_build, _ = _timed(lambda: dobsym.simulate(case, ctl, t_final=Ts, **kw), repeat=3)
-    t_dob, res = _timed(lambda: dobsym.simulate(case, ctl, t_final=T, **kw), repeat=3)
+    configs = {
+        "cvodes": {"integrator": "cvodes", "rtol": 1e-8, "atol": 1e-10},
+        "rk4": {"integrator": "rk", "substeps": 4},
+        "rk4_jit": {"integrator": "rk", "substeps": 4, "compile": True},
+    }
+    first = dobsym.simulate(case, ctl, t_final=T, **kw, **configs["rk4_jit"])  # compiles
+    t_jit = first.diagnostics["compile_time"]
+    if not first.diagnostics["compiled"]:
+        raise RuntimeError("the JIT compilation failed; install gcc")
+    runs = {}
+    for name, cfg in configs.items():
+        t_call, res = _timed(lambda cfg=cfg: dobsym.simulate(case, ctl, t_final=T, **kw, **cfg),
+                             repeat=3)
+        runs[name] = (t_call, res)
     t_glu, _ = _timed(lambda: glucose_study(names=("dobc_r2",)), repeat=3)
-    rk = {"integrator": "rk", "substeps": 4}
-    t_rk, res_rk = _timed(lambda: dobsym.simulate(case, ctl, t_final=T, **kw, **rk), repeat=3)
 
-    # --- plain Python per-step loop with the same integrator and controller step -------------
-    x = ca.SX.sym("x", 3)
-    p = ca.SX.sym("p", 2)  # (absolute voltage, t_k)
-    tau = ca.SX.sym("tau")
-    ode = case.plant(x, p[0], rail_sine_velocity(p[1] + tau))
-    dae = {"x": x, "p": p, "t": tau, "ode": ode}
-    F_cv = ca.integrator("plant", "cvodes", dae, 0.0, Ts, {"abstol": 1e-10, "reltol": 1e-8})
-    F_rk = ca.integrator("plant", "rk", dae, 0.0, Ts, {"number_of_finite_elements": 4})
-
+    # --- plain Python per-step loop with the same plant integration and controller step -----
     def python_loop(F) -> np.ndarray:
         xk = np.array(case.x_op)
         eta = ctl.initial_state(None, u_prev=np.zeros(1), y0=np.zeros(3))
@@ -65,15 +98,18 @@ def main() -> None:
             y = xk - case.x_op
             eta, u = ctl.step(eta, y, u_prev)
             u_prev = np.array(u).reshape(-1)
-            xk = np.array(F(x0=xk, p=[case.u_op[0] + u_prev[0], k * Ts])["xf"]).reshape(-1)
+            xk = np.array(F(x0=xk, p=[u_prev[0], k * Ts, Ts])["xf"]).reshape(-1)
             gaps[k + 1] = xk[2]
         return gaps
 
-    t_py, gaps = _timed(lambda: python_loop(F_cv))
-    dev = np.max(np.abs(gaps - res.x[:, 2]))
-    t_py_rk, gaps_rk = _timed(lambda: python_loop(F_rk))
-    dev_rk = np.max(np.abs(gaps_rk - res_rk.x[:, 2]))
-    dev_int = np.max(np.abs(res_rk.x[:, 2] - res.x[:, 2]))
+    py = {}
+    for name, (integ, jit) in {"cvodes": ("cvodes", False), "rk4": ("rk", False),
+                               "rk4_jit": ("rk", True)}.items():
+        F = _segment_function(case, ctl, integ, 4, jit)
+        t_py, gaps = _timed(lambda F=F: python_loop(F), repeat=2)
+        py[name] = (t_py, np.max(np.abs(gaps - runs[name][1].x[:, 2])))
+    dev_int = np.max(np.abs(runs["rk4"][1].x[:, 2] - runs["cvodes"][1].x[:, 2]))
+    dev_jit = np.max(np.abs(runs["rk4_jit"][1].x - runs["rk4"][1].x))
 
     # --- python-control --------------------------------------------------------------------
     try:
@@ -87,6 +123,7 @@ def main() -> None:
         F_ = np.array(cont.eso.A - cont.L @ cont.eso.C)
         Bu, Lg, K = np.array(cont.eso.Bu), np.array(cont.L), np.array(cont.K)
         x_op, u_op = np.array(case.x_op), float(case.u_op[0])
+        tau = ca.SX.sym("tau")
         vel = ca.Function("v", [tau], [rail_sine_velocity(tau)])
 
         def upd(t, s, u, params):
@@ -100,24 +137,36 @@ def main() -> None:
                                          name="maglev_cl")
         tgrid = np.linspace(0, T, N + 1)
         s0 = np.concatenate([x_op, np.zeros(12)])
-        t_pc, resp = _timed(lambda: control.input_output_response(
-            sys_, tgrid, 0, s0, solve_ivp_kwargs={"rtol": 1e-8, "atol": 1e-10}))
+        t_pc, _ = _timed(lambda: control.input_output_response(
+            sys_, tgrid, 0, s0, solve_ivp_kwargs={"rtol": 1e-8, "atol": 1e-10}), repeat=2)
 
-    print("closed-loop simulation benchmark (one run, best of 3 for dobsym)")
-    print(f"  dobsym MAGLEV 20 s, 1 kHz ({N} steps), compiled loop: {t_dob:8.3f} s "
-          f"(of which build ~{t_build:.3f} s, measured as a 1-step run)")
-    print(f"  dobsym MAGLEV, fixed-step RK4 (4 steps per period):     {t_rk:8.3f} s "
-          f"(max gap difference to CVODES {dev_int:.2e} m)")
-    print(f"  dobsym glucose 24 h (288 steps, CVODES):                {t_glu:8.3f} s")
-    print(f"  plain Python per-step loop, CVODES:                     {t_py:8.3f} s "
-          f"-> {t_py / t_dob:6.1f}x the compiled CVODES loop (max gap difference {dev:.2e} m)")
-    print(f"  plain Python per-step loop, RK4:                        {t_py_rk:8.3f} s "
-          f"-> {t_py_rk / t_rk:6.1f}x the compiled RK4 loop (max gap difference {dev_rk:.2e} m)")
+    label = {"cvodes": "CVODES", "rk4": "RK4 (virtual machine)", "rk4_jit": "RK4 (JIT, -O2)"}
+    print("closed-loop simulation benchmark, MAGLEV 20 s at 1 kHz "
+          f"({N} steps; one run: best of 3 for dobsym, of 2 for the others)")
+    print("  integrators: CVODES = adaptive BDF, rtol 1e-8, atol 1e-10 (dobsym default);")
+    print("               RK4 = fixed step, 4 steps per 1 ms period (0.25 ms), no error control;")
+    print("               python-control = scipy solve_ivp RK45, rtol 1e-8, atol 1e-10, "
+          "continuous-time ESO + DOBC")
+    print(f"  JIT compilation of the RK4 step (first call only, cached after): {t_jit:.3f} s")
+    print(f"  RK4 vs CVODES: max gap difference {dev_int:.2e} m; JIT vs virtual machine: max "
+          f"state difference {dev_jit:.2e}")
+    print(f"  {'dobsym simulate':28s} {'call':>8s} {'build':>8s} {'loop':>8s}   "
+          f"{'Python loop':>11s} {'ratio loop/call':>16s}   {'python-control':>15s} ratio "
+          "loop/call")
+    for name, (t_call, res) in runs.items():
+        dg = res.diagnostics
+        t_run, t_build = dg["run_time"], dg["build_time"]
+        t_py, dev = py[name]
+        pc = (f"{t_pc / t_run:7.1f}x /{t_pc / t_call:5.1f}x" if np.isfinite(t_pc) else "n/a")
+        print(f"  {label[name]:28s} {t_call:7.3f}s {t_build:7.3f}s {t_run:7.3f}s   "
+              f"{t_py:10.3f}s {t_py / t_run:7.1f}x /{t_py / t_call:5.1f}x   "
+              f"{'':>15s}{pc}   (Python loop max gap diff {dev:.1e} m)")
     if np.isfinite(t_pc):
-        print(f"  python-control input_output_response (continuous):      {t_pc:8.3f} s "
-              f"-> {t_pc / t_dob:6.1f}x the compiled CVODES loop, {t_pc / t_rk:6.1f}x RK4")
+        print(f"  python-control input_output_response: {t_pc:.3f} s")
     else:
         print("  python-control not installed (pip install 'dobsym[bench]')")
+    print(f"  dobsym glucose 24 h (288 steps, CVODES rtol 1e-8, atol 1e-10): {t_glu:.3f} s")
+    print("  targets (issue 5): >= 10x python-control, >= 20x the Python loop")
 
 
 if __name__ == "__main__":

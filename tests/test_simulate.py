@@ -4,6 +4,8 @@ saturation, the coordinate maps, bad inputs and the divergence stop."""
 from __future__ import annotations
 
 import dataclasses
+import os
+import shutil
 
 import casadi as ca
 import numpy as np
@@ -303,3 +305,87 @@ def test_bad_inputs(maglev_case):
     cd = dobsym.controller(cont.K, eso, cont.L)
     with pytest.raises(ValueError, match="input delay with a continuous-time controller"):
         simulate(maglev_case, cd, t_final=0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# compile=: the RK4 loop JIT-compiled to C
+# --------------------------------------------------------------------------------------------
+
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="no gcc to JIT-compile with")
+
+
+def _fields(res) -> dict:
+    return {"x": res.x, "u": res.u, "u_command": res.u_command, "eta_hat": res.eta_hat,
+            "z": res.z, "y": res.y}
+
+
+@needs_gcc
+@pytest.mark.parametrize("Ts, delay, t_final", [
+    (0.1, 0.25, 250.0),  # sampled, fractional input delay; 2500 steps: a 2000-step chunk + rest
+    (None, 0.0, 2.0),    # continuous controller on the output grid dt
+])
+def test_compiled_loop_matches_virtual_machine(tmp_path, monkeypatch, Ts, delay, t_final):
+    # same operations in the same order: the JIT-compiled loop reproduces the SX virtual
+    # machine to rounding; no JIT file is left in the working directory
+    monkeypatch.chdir(tmp_path)
+    _, _, _, ctl = _loop(delay, Ts=Ts)
+    kw = {"t_final": t_final, "x0": [0.3, -0.1], "exogenous": [D_CONST], "integrator": "rk",
+          "substeps": 3}
+    if Ts is None:
+        kw["dt"] = 0.05
+    vm = simulate(_plant(), ctl, **kw)
+    jit = simulate(_plant(), ctl, compile=True, **kw)
+    assert not vm.diagnostics["compiled"] and jit.diagnostics["compiled"]
+    assert jit.diagnostics["integrator"] == "RK4 (fixed step, 3 steps per period)"
+    assert len(jit.t) == len(vm.t) == round(t_final / (Ts or 0.05)) + 1
+    for name, a in _fields(vm).items():
+        np.testing.assert_allclose(_fields(jit)[name], a, rtol=1e-12, atol=1e-14, err_msg=name)
+    for key, v in vm.metrics.items():
+        assert jit.metrics[key] == pytest.approx(v, rel=1e-12, abs=1e-14), key
+    again = simulate(_plant(), ctl, compile="gcc", **kw)  # cached for the process
+    assert again.diagnostics["compiled"] and again.diagnostics["compile_time"] == 0.0
+    np.testing.assert_array_equal(again.x, jit.x)
+    assert os.listdir(tmp_path) == []
+
+
+@needs_gcc
+def test_compiled_loop_maglev_stops_on_divergence(maglev_case):
+    # the nonlinear plant, compiled: same trajectory, and the bound stop still works
+    from dobsym.examples.maglev import controllers
+
+    ctl = controllers(maglev_case)["dobc_r2"]
+    kw = {"t_final": 0.3, "exogenous": 0.1, "integrator": "rk", "substeps": 2}
+    vm = simulate(maglev_case, ctl, **kw)
+    jit = simulate(maglev_case, ctl, compile=True, **kw)
+    assert jit.diagnostics["compiled"]
+    np.testing.assert_allclose(jit.x, vm.x, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(jit.eta_hat, vm.eta_hat, rtol=1e-12, atol=1e-14)
+    off = dobsym.controller(np.zeros_like(ctl.K), ctl.eso, ctl.L, Ts=ctl.Ts)
+    with pytest.raises(SimulationDiverged, match="the state x\\[2\\]") as info:
+        simulate(maglev_case, off, t_final=2.0, exogenous=0.1, bounds={2: (0.001, 0.05)},
+                 integrator="rk", substeps=2, compile=True)
+    assert info.value.result.diagnostics["compiled"]
+
+
+@pytest.mark.parametrize("compiler", ["/nonexistent/dobsym-cc", "false"])
+def test_compile_falls_back_with_a_warning(tmp_path, monkeypatch, compiler):
+    # a compiler that is missing, or that fails (``false`` exits 1): RuntimeWarning, and the
+    # run goes on in the virtual machine with the same result
+    monkeypatch.chdir(tmp_path)
+    _, _, _, ctl = _loop(Ts=0.1)
+    kw = {"t_final": 3.0, "x0": [0.3, -0.1], "exogenous": [D_CONST], "integrator": "rk"}
+    with pytest.warns(RuntimeWarning, match="could not JIT-compile the loop") as rec:
+        res = simulate(_plant(), ctl, compile=compiler, **kw)
+    assert rec[0].filename == __file__  # stacklevel=2: points at the caller
+    assert not res.diagnostics["compiled"]
+    np.testing.assert_array_equal(res.x, simulate(_plant(), ctl, **kw).x)
+    assert os.listdir(tmp_path) == []
+
+
+def test_compile_bad_inputs():
+    _, _, _, ctl = _loop(Ts=0.1)
+    with pytest.raises(ValueError, match="compile needs integrator='rk'"):
+        simulate(_plant(), ctl, t_final=1.0, compile=True)
+    for bad in (1.5, "", None):
+        with pytest.raises(TypeError, match="compile must be True, False or a C compiler"):
+            simulate(_plant(), ctl, t_final=1.0, integrator="rk", compile=bad)
