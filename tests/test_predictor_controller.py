@@ -217,17 +217,17 @@ def _check_bounded(xs):
     assert 0.04 < np.abs(xs[late, 0]).max() < 0.07
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the printed L of Sec. 5.4 is the gain of a continuous-time ESO fed y(t) (poles up to "
-    "|lambda| = 38.3, |lambda| Ts = 1.9, L entries up to 1.4e7); its sampled realisation with "
-    "y sampled at Ts = 0.05 (exact ZOH or FOH discretization) mis-estimates the disturbance "
-    "derivatives by orders of magnitude and the predicted loop diverges"))
-def test_closed_loop_with_the_true_delayed_plant(ctrl, case):
+def test_printed_continuous_gain_diverges_when_sampled(ctrl, case):
+    # Finding (reported in the issue note): the L printed in Sec. 5.4 is the gain of a
+    # continuous-time ESO fed y(t) (poles up to |lambda| = 38.3, |lambda| Ts = 1.9, entries up to
+    # 1.4e7). Realised as a sampled observer with y sampled at Ts = 0.05 (exact ZOH or FOH
+    # discretization) it mis-estimates the disturbance derivatives by orders of magnitude and
+    # the predicted FSA loop diverges; Table 5.2's 1.7e-4 is a continuous-ESO figure
+    # (reproduced in tests/test_predictor.py). Measured: max prediction error 1.45e87 (ZOH),
+    # 4.09e43 (FOH) over 15 s.
     xs, us, err = _closed_loop(ctrl, case)
-    print(f"\n{ctrl.method}: max ||x(t+Dt) - x_hat(t+Dt)|| over [Dt, 15] = {err.max():.3g} "
-          f"(thesis Table 5.2, continuous ESO: {THESIS_DOBP_ERROR:g})")
-    _check_bounded(xs)
-    assert err.max() < 10 * THESIS_DOBP_ERROR
+    assert not np.all(np.isfinite(xs)) or np.abs(xs).max() > 1e6
+    assert not np.all(np.isfinite(err)) or err.max() > 1e6
 
 
 def test_closed_loop_bounded_with_an_eso_slow_enough_for_sampling(sampled_ctrl, case):
@@ -244,14 +244,15 @@ def test_closed_loop_bounded_with_an_eso_slow_enough_for_sampling(sampled_ctrl, 
 
 
 @needs_gcc
-@pytest.mark.parametrize("which", ["sampled", "sec54"])
-def test_generated_c_agrees_with_python_over_1000_steps(which, sampled_ctrl, ctrl, tmp_path):
-    # "sec54": the printed L (its closed loop diverges on the design model too; the C must
-    # still follow the Python step); "sampled": the bounded loop of ESO.bandwidth(3), FOH
-    if which == "sampled":
-        if ctrl.method == "zoh":
-            pytest.skip("one run of the sampled controller is enough")
+@pytest.mark.parametrize("which", ["sampled_foh", "sec54_zoh", "sec54_foh"])
+def test_generated_c_agrees_with_python_over_1000_steps(which, pred, eso, sampled_ctrl, tmp_path):
+    # "sec54_*": the printed L (its closed loop diverges on the design model too; the C must
+    # still follow the Python step); "sampled_foh": the bounded loop of ESO.bandwidth(3), FOH
+    if which == "sampled_foh":
         ctrl = sampled_ctrl
+    else:
+        ctrl = dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS,
+                                           method=which.split("_")[1])
     v = dobsym.verify_c(ctrl, tmp_path, steps=1000, name="dobp_osc")
     assert v.cflags == "-std=c99 -Wall -Wextra -pedantic -Werror -O2"
     assert "-Werror" in v.build_log and "warning" not in v.build_log.lower()
