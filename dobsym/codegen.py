@@ -209,7 +209,14 @@ def _check_controller(ctrl: object) -> AnyController:
 
 
 def _template(name: str) -> str:
-    return resources.files("dobsym.templates").joinpath(name).read_text(encoding="utf-8")
+    """A C template: from the installed package data ``dobsym.templates``, or, when dobsym is
+    imported from a source checkout (e.g. ``python -m pytest`` at the repository root), from
+    the checkout's ``codegen/templates``."""
+    try:
+        root = resources.files("dobsym.templates")
+    except ModuleNotFoundError:
+        root = Path(__file__).resolve().parent.parent / "codegen" / "templates"
+    return root.joinpath(name).read_text(encoding="utf-8")
 
 
 def _fill(text: str, values: dict[str, str]) -> str:
