@@ -35,11 +35,14 @@ from dobsym.examples.maglev import controllers, rail_sine_velocity
 
 
 def _timed(fn, repeat: int = 1) -> tuple[float, object]:
+    """Best wall time of ``repeat`` calls, with the output of that best call."""
     best, out = np.inf, None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
+        o = fn()
+        dt = time.perf_counter() - t0
+        if dt < best:
+            best, out = dt, o
     return best, out
 
 
@@ -76,7 +79,9 @@ def main() -> None:
         "rk4": {"integrator": "rk", "substeps": 4},
         "rk4_jit": {"integrator": "rk", "substeps": 4, "compile": True},
     }
-    first = dobsym.simulate(case, ctl, t_final=T, **kw, **configs["rk4_jit"])  # compiles
+    dobsym.simulate(case, ctl, t_final=Ts, **kw, integrator="rk")  # process warm-up
+    t_first, first = _timed(lambda: dobsym.simulate(case, ctl, t_final=T, **kw,
+                                                    **configs["rk4_jit"]))  # compiles
     t_jit = first.diagnostics["compile_time"]
     if not first.diagnostics["compiled"]:
         raise RuntimeError("the JIT compilation failed; install gcc")
@@ -165,6 +170,9 @@ def main() -> None:
         print(f"  python-control input_output_response: {t_pc:.3f} s")
     else:
         print("  python-control not installed (pip install 'dobsym[bench]')")
+    pc_first = f", {t_pc / t_first:.1f}x python-control" if np.isfinite(t_pc) else ""
+    print(f"  RK4 (JIT) first call, compilation included: {t_first:.3f} s -> "
+          f"{py['rk4_jit'][0] / t_first:.1f}x the Python loop{pc_first}")
     print(f"  dobsym glucose 24 h (288 steps, CVODES rtol 1e-8, atol 1e-10): {t_glu:.3f} s")
     print("  targets (issue 5): >= 10x python-control, >= 20x the Python loop")
 
