@@ -599,3 +599,26 @@ def test_table_5_2_window_to_infinity_equals_the_15_s_window():
     short = predictor_study(0.5, 0.5, T=15.0)
     for p in ("dobp", "lechappe", "sanz"):
         assert long.max_error[p] == pytest.approx(short.max_error[p], rel=1e-3)
+
+
+def test_dobp_observer_gain_is_lemma_3_4_1_with_psi():
+    # Sec. 5.3: Lemma 3.4.1 with (3.20b) replaced by P - alpha Psi' Psi >= 0. Re-check the
+    # returned certificate here from P, L, alpha, delta (not trusting the solver's status).
+    case = dobsym.examples.delayed_oscillator()
+    pred = dobsym.dobp(case.model, 0.5, r=3)
+    res = dobsym.dobp_observer_gain(pred, dobsym.lmi.Disk(0, 40), delta=5.0)
+    np.testing.assert_array_equal(res.K, pred.Psi)
+    eso = dobsym.ESO(case.model, 3)
+    F = eso.A - res.L @ eso.C
+    assert np.all(np.abs(np.linalg.eigvals(F)) < 40)
+    P, a, d = res.P, res.alpha, res.delta
+    assert d == 5.0 and a > 0
+    scale = np.sqrt(np.diag(P))
+    Pn = P / np.outer(scale, scale)  # congruence by diag(P)^-1/2 for a well-scaled check
+    assert np.linalg.eigvalsh(Pn - a * (pred.Psi / scale).T @ (pred.Psi / scale)).min() > -1e-9
+    top = P @ F + F.T @ P + 2 * d * P
+    M = np.block([[top, P @ eso.Bw], [(P @ eso.Bw).T, -np.eye(eso.q)]])
+    s = np.concatenate([scale, np.ones(eso.q)])
+    assert np.linalg.eigvalsh(M / np.outer(s, s)).max() < 1e-9
+    with pytest.raises(TypeError, match="predictor must be a DOBP"):
+        dobsym.dobp_observer_gain(eso, dobsym.lmi.Disk(0, 40))
