@@ -57,6 +57,18 @@ class ESO:
 
     __slots__ = ("model", "r", "A", "Bu", "C", "Bw", "l", "n", "q", "m", "p")
 
+    model: DisturbedModel
+    r: int
+    A: np.ndarray
+    Bu: np.ndarray
+    C: np.ndarray
+    Bw: np.ndarray
+    l: int
+    n: int
+    q: int
+    m: int
+    p: int
+
     def __init__(self, model: DisturbedModel, r: int) -> None:
         if not isinstance(model, DisturbedModel):
             raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
