@@ -10,12 +10,14 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
     Bw = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
     Cy = [[1, 0, 0], ...]                # optional (identity): y = Cy x
     Cz = [[1, 0, 0], ...]                # optional (identity): cost weight z = Cz x (2.9)
-    delay = 0.0                          # optional; must be 0 (no DOBP in the C step yet)
+    delay = 0.0                          # optional input delay h (5.1), a whole number of
+                                         # sampling.Ts; h > 0: the DOBP design below
 
     [design]                             # Thm 3.3.1
     gamma = 0.1
     R = [[1.0]]                          # optional (identity)
     r = 2                                # optional (0): derivatives of w fed forward
+    law = "dobc"                         # only with delay > 0: "dobc" or "state" (below)
 
     [observer]                           # exactly one of L, poles, bandwidth, region
     L = [[...], ...]                     # the l x p gain itself, or
@@ -41,7 +43,19 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
     precision = "double"                 # or "float"
 
 Every problem is a :class:`ModelFileError` naming the key (``model.Bw``, ``observer.poles``,
-``model.A[1][0]``) and the problem. :func:`run_design` computes everything before it writes,
+``model.A[1][0]``) and the problem.
+
+Input delay (``model.delay = h > 0``, :mod:`dobsym.design_delay`): the controller is the
+sampled ESO (5.14a), fed u(t - h), + DOBP (5.14b)/(5.16) with horizon Dt = h (Thm 5.2.1,
+Sec. 5.3-5.4), :func:`dobsym.predictor_controller`. ``design.law = "dobc"`` (the default)
+applies the DOBC gain K = [Kx, Kv Phi] of Thm 3.3.1 to [x_hat; w_hat_r](t + h) (u(t) acts on
+the plant at t + h, so the law (3.10) is applied to the prediction); ``"state"`` applies Kx
+only, u = Kx x_hat(t + h) (the FSA form of (5.19)). An ``observer.region`` is then Lemma 3.4.1
+with K = Psi(Dt) = [Phi(Dt), Gamma_w(Dt)] in (3.20b) (Sec. 5.3). h must be a whole number of
+sample times. The stability check is the spectral radius of the sampled loop of the delayed
+design model with the controller step (:func:`dobsym.design_delay.predictor_closed_loop`).
+
+:func:`run_design` computes everything before it writes,
 then writes into a temporary folder and renames it, so a failure leaves no output folder.
 """
 
@@ -59,9 +73,10 @@ from typing import Any
 
 import numpy as np
 
+from . import design_delay as _dd
 from ._validation import as_matrix
 from .codegen import CPackage, CVerification, _zoh, generate_c, record_trace, verify_c
-from .controller import Controller, controller
+from .controller import Controller, PredictorController, controller
 from .dobc import DOBC, dobc
 from .errors import DesignError, ModelError, SolverError
 from .model import DisturbedModel
@@ -74,7 +89,7 @@ _KEYS: dict[str, tuple[set[str], set[str]]] = {  # section -> (required, optiona
     "": (set(), {"name", "description", "model", "design", "observer", "sampling",
                  "saturation", "codegen"}),
     "model": ({"A", "Bu", "Bw"}, {"Cy", "Cz", "delay"}),
-    "design": ({"gamma"}, {"R", "r"}),
+    "design": ({"gamma"}, {"R", "r", "law"}),
     "observer": (set(), {"L", "poles", "bandwidth", "structure", "region", "delta"}),
     "sampling": ({"Ts"}, {"method"}),
     "saturation": (set(), {"u_min", "u_max"}),
@@ -118,6 +133,7 @@ class DesignSpec:
     precision: str
     description: str = ""
     text: str = ""
+    law: str = "dobc"
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,15 +141,17 @@ class DesignResult:
     """What :func:`run_design` computed and wrote.
 
     ``sampled_eigs`` are the eigenvalues of the sampled closed loop of the design model with
-    the controller (:func:`sampled_closed_loop`, limits inactive); ``spectral_radius`` their
-    largest modulus (< 1: stable).
+    the controller (:func:`sampled_closed_loop`, limits inactive; for a delayed model
+    :func:`dobsym.design_delay.predictor_closed_loop`); ``spectral_radius`` their largest
+    modulus (< 1: stable). ``controller`` is a :class:`~dobsym.controller.PredictorController`
+    for a delayed model.
     """
 
     spec: DesignSpec
     design: DOBC
     eso: ESO
     L: np.ndarray
-    controller: Controller
+    controller: Controller | PredictorController
     observer_poles: np.ndarray
     sampled_eigs: np.ndarray
     spectral_radius: float
@@ -257,9 +275,9 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
     mdl = sec["model"]
     mats = {k: _matrix(f"model.{k}", mdl[k]) for k in ("A", "Bu", "Bw", "Cy", "Cz") if k in mdl}
     delay = _number("model.delay", mdl.get("delay", 0.0))
-    if delay != 0:
-        raise ModelFileError("model.delay", f"a delayed model (delay = {delay!r}) needs the DOBP "
-                             "prediction (Thm 5.2.1), which the C step does not include yet")
+    if delay < 0:
+        raise ModelFileError("model.delay", f"must be >= 0; got {delay!r}")
+    mats["delay"] = float(delay)
     try:
         model = DisturbedModel(**mats)
     except ModelError as exc:
@@ -272,6 +290,9 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
          _matrix("design.R", d["R"], rows=model.m, cols=model.m, rows_label=f"m = {model.m}",
                  cols_label=f"m = {model.m}"))
     r = int(_number("design.r", d.get("r", 0), integer=True))
+    if "law" in d and delay == 0:
+        raise ModelFileError("design.law", "only applies to a delayed model (model.delay > 0)")
+    law = _choice("design.law", d.get("law", "dobc"), _dd.LAWS)
     obs = sec["observer"]
     given = [k for k in ("L", "poles", "bandwidth", "region") if k in obs]
     if len(given) != 1:
@@ -303,6 +324,11 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
     smp = sec["sampling"]
     Ts = _number("sampling.Ts", smp["Ts"], positive=True)
     method = _choice("sampling.method", smp.get("method", "zoh"), ("zoh", "foh"))
+    if delay > 0:
+        try:
+            _dd.delay_samples(delay, Ts)
+        except ValueError as exc:
+            raise ModelFileError("model.delay", str(exc)) from None
     lims = {}
     for k in ("u_min", "u_max"):
         if k in sec["saturation"]:
@@ -328,7 +354,7 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
     return DesignSpec(name=pkg_name, source=source, model=model, gamma=float(gamma), R=R, r=r,
                       observer=observer, Ts=float(Ts), method=method, u_min=lims.get("u_min"),
                       u_max=lims.get("u_max"), precision=precision,
-                      description=str(top.get("description", "")), text=text)
+                      description=str(top.get("description", "")), text=text, law=law)
 
 
 def load_design_file(path: str | os.PathLike[str]) -> DesignSpec:
@@ -386,6 +412,7 @@ def sampled_closed_loop(ctrl: Controller) -> np.ndarray:
 
 
 def _lmi_gain(spec: DesignSpec, eso: ESO, K: np.ndarray) -> tuple[np.ndarray, Any]:
+    # K = [Kx, Kv Phi] for the DOBC (Sec. 3.4), Psi(Dt) for the DOBP (Sec. 5.3)
     try:
         from .lmi import Disk, HalfPlane, Sector, lmi_observer_gain
     except ImportError:  # pragma: no cover - the LMI module ships with dobsym
@@ -419,14 +446,15 @@ def _gain(spec: DesignSpec, eso: ESO) -> np.ndarray:
         raise ModelFileError(key, str(exc)) from None
 
 
-def _compute(spec: DesignSpec) -> tuple[DOBC, ESO, np.ndarray, Controller, np.ndarray,
-                                        np.ndarray, Any]:
+def _compute(spec: DesignSpec) -> tuple[DOBC, ESO, np.ndarray, Controller | PredictorController,
+                                        np.ndarray, np.ndarray, Any]:
     eso = ESO(spec.model, spec.r)
     design = dobc(spec.model, spec.gamma, spec.R, r=spec.r)
+    pred = _dd.make_predictor(spec) if spec.model.delay > 0 else None
     lmi = None
     if "region" in spec.observer:
         try:
-            L, lmi = _lmi_gain(spec, eso, design.K)
+            L, lmi = _lmi_gain(spec, eso, design.K if pred is None else pred.Psi)
         except (ValueError, DesignError) as exc:
             raise ModelFileError("observer.region", str(exc)) from None
     else:
@@ -435,6 +463,9 @@ def _compute(spec: DesignSpec) -> tuple[DOBC, ESO, np.ndarray, Controller, np.nd
     if np.max(poles.real) >= 0:
         raise DesignError(f"the observer A_bar - L C_bar is not Hurwitz (max Re of its poles = "
                           f"{np.max(poles.real):.4g}); choose other observer poles or L")
+    if pred is not None:
+        ctrl, eigs = _dd.predictor_design(spec, design, eso, L, pred)
+        return design, eso, L, ctrl, poles, eigs, lmi
     ctrl = controller(design, eso, L, Ts=spec.Ts, method=spec.method, u_min=spec.u_min,
                       u_max=spec.u_max)
     eigs = np.linalg.eigvals(sampled_closed_loop(ctrl))
@@ -497,7 +528,9 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
         out["observer"]["lmi"] = {"reference": "Lemma 3.4.1, (3.20a)-(3.20c)",
                                   "region": dict(spec.observer["region"]), "alpha": lm.alpha,
                                   "delta": lm.delta, "margins": dict(lm.margins),
-                                  "status": lm.status}
+                                  "status": lm.status, "K": lm.K}
+    if isinstance(ctrl, PredictorController):
+        out["predictor"] = _dd.predictor_json(res)
     v = res.verification
     if v is not None:
         out["verification"] = {"steps": v.steps, "cflags": v.cflags,
@@ -537,8 +570,9 @@ def _plots(res: DesignResult, folder: Path) -> list[Path]:
         for ax in axes[:, j]:
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=8)
-    fig.suptitle(f"{spec.name}: sampled closed loop, disturbance step response "
-                 "(design model, ESO (3.17) + DOBC (3.10))")
+    how = ("delayed design model (5.1), ESO (5.14a) + DOBP (5.16)"
+           if isinstance(ctrl, PredictorController) else "design model, ESO (3.17) + DOBC (3.10)")
+    fig.suptitle(f"{spec.name}: sampled closed loop, disturbance step response\n({how})")
     fig.tight_layout()
     p1 = folder / "response.png"
     fig.savefig(p1, dpi=110)
@@ -585,12 +619,13 @@ def _fmt(a: np.ndarray) -> str:
 def _report(res: DesignResult) -> str:
     spec, des, ctrl, pkg = res.spec, res.design, res.controller, res.package
     m = spec.model
+    which = f"(5.1), input delay h = {m.delay:g}" if m.delay else "(2.8)"
     lines = [
         f"# dobsym design: {spec.name}",
         "",
         f"Source: `{spec.source}`" + (f" — {spec.description}" if spec.description else ""),
         "",
-        f"Model (2.8): n = {m.n}, m = {m.m}, q = {m.q}, p = {m.p}; gamma = {spec.gamma:g}, "
+        f"Model {which}: n = {m.n}, m = {m.m}, q = {m.q}, p = {m.p}; gamma = {spec.gamma:g}, "
         f"r = {spec.r}; ESO (3.17a) with l = {res.eso.l}; Ts = {spec.Ts:g} "
         f"({spec.method.upper()}); limits u_min = {ctrl.u_min}, u_max = {ctrl.u_max}.",
         "",
@@ -608,9 +643,11 @@ def _report(res: DesignResult) -> str:
         f"- ARE (3.2) relative residual: {des.are_residual:.2e}",
         f"- convergence bandwidth min|eig(A + Bu Kx)|: {des.convergence_bandwidth:.6g}",
         f"- observer poles: max Re = {np.max(res.observer_poles.real):.6g} (Hurwitz)",
-        f"- sampled closed loop with the design model: spectral radius "
-        f"{res.spectral_radius:.8f} (< 1: stable)",
+        f"- sampled closed loop with the design model"
+        f"{' (delay as a shift register, DOBP controller)' if spec.model.delay else ''}: "
+        f"spectral radius {res.spectral_radius:.8f} (< 1: stable)",
         "",
+        *(_dd.predictor_report(res) if isinstance(ctrl, PredictorController) else []),
         "## Responses",
         "",
         "![disturbance step response](response.png)",
@@ -732,6 +769,10 @@ def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
     say(out, f"  Kx = {_fmt(d.Kx)}")
     for i, k in enumerate(d.Kw):
         say(out, f"  K_w,{i} = {_fmt(k)}")
+    if isinstance(res.controller, PredictorController):
+        c = res.controller
+        say(out, f"  DOBP (Thm 5.2.1): Dt = h = {c.predictor.horizon:g} ({c.delay_samples} "
+              f"samples), law {spec.law!r}: u = {_fmt(c.K)} on the prediction")
     say(out, f"  observer poles: max Re = {np.max(res.observer_poles.real):.6g}; sampled closed "
           f"loop spectral radius = {res.spectral_radius:.8f}")
     if res.verification is not None:
