@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import ModelError
 
@@ -92,10 +93,11 @@ def as_vector(
         raise error(f"{name} must be a real vector ({exc})") from exc
     if arr.ndim == 2 and 1 in arr.shape:
         arr = arr.reshape(-1)
+    shape = np.shape(cast(ArrayLike, value))
     if arr.ndim != 1:
-        raise error(f"{name} must be a vector; got shape {np.shape(value)}")
+        raise error(f"{name} must be a vector; got shape {shape}")
     if size is not None and arr.shape[0] != size:
-        raise error(f"{name} must have {size} entries; got shape {np.shape(value)}")
+        raise error(f"{name} must have {size} entries; got shape {shape}")
     if not np.all(np.isfinite(arr)):
         raise error(f"{name} must be finite; got NaN or Inf entries")
     return arr.astype(float)

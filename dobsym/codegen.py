@@ -41,6 +41,7 @@ from typing import Literal
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_vector, check_choice, check_nonneg_int
 from .controller import Controller, PredictorController
@@ -420,7 +421,7 @@ def record_trace(
     steps: int = 1000,
     *,
     disturbance: Callable[[float], object] | None = None,
-    x0: object = None,
+    x0: ArrayLike | None = None,
     noise: float = 0.0,
     seed: int = 0,
 ) -> ClosedLoopTrace:
@@ -613,11 +614,11 @@ def _fmt_rows(rows: np.ndarray) -> str:
 
 def run_c(
     package: CPackage,
-    y: object,
+    y: ArrayLike,
     *,
-    u_applied: object = None,
-    eta0: object = None,
-    u_prev0: object = None,
+    u_applied: ArrayLike | None = None,
+    eta0: ArrayLike | None = None,
+    u_prev0: ArrayLike | None = None,
     cflags: str = STRICT_CFLAGS,
     cc: str = "gcc",
     make: str = "make",

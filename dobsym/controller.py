@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector, check_choice, check_positive
 from .dobc import DOBC
@@ -40,7 +41,9 @@ def _clamp(u: ca.SX, lo: np.ndarray | None, hi: np.ndarray | None) -> ca.SX:
     return u
 
 
-def _limits(u_min: object, u_max: object, m: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _limits(
+    u_min: ArrayLike | None, u_max: ArrayLike | None, m: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     lo = None if u_min is None else as_vector("u_min", np.broadcast_to(u_min, (m,)), size=m,
                                               error=ValueError)
     hi = None if u_max is None else as_vector("u_max", np.broadcast_to(u_max, (m,)), size=m,
@@ -98,7 +101,11 @@ class Controller:
         return self.eso.l
 
     def initial_state(
-        self, eta_hat0: object = None, *, u_prev: object = None, y0: object = None
+        self,
+        eta_hat0: ArrayLike | None = None,
+        *,
+        u_prev: ArrayLike | None = None,
+        y0: ArrayLike | None = None,
     ) -> np.ndarray:
         """Carried state ``eta`` such that ``step`` forms the estimate ``eta_hat0`` at k = 0.
 
@@ -118,12 +125,12 @@ class Controller:
 def controller(
     design: DOBC | object,
     eso: ESO,
-    L: object,
+    L: ArrayLike,
     *,
     Ts: float | None = None,
     method: str = "zoh",
-    u_min: object = None,
-    u_max: object = None,
+    u_min: ArrayLike | None = None,
+    u_max: ArrayLike | None = None,
 ) -> Controller:
     """Combine the ESO (3.17a) with gain ``L`` and the DOBC law (3.17b) into one controller.
 
@@ -272,11 +279,11 @@ class PredictorController:
 
     def initial_state(
         self,
-        eta_hat0: object = None,
+        eta_hat0: ArrayLike | None = None,
         *,
-        u_prev: object = None,
-        y0: object = None,
-        u_history: object = None,
+        u_prev: ArrayLike | None = None,
+        y0: ArrayLike | None = None,
+        u_history: ArrayLike | None = None,
     ) -> np.ndarray:
         """Carried state ``eta`` such that ``step`` forms the estimate ``eta_hat0`` at k = 0.
 
@@ -308,13 +315,13 @@ class PredictorController:
 def predictor_controller(
     predictor: DOBP,
     eso: ESO,
-    L: object,
-    K: object,
+    L: ArrayLike,
+    K: ArrayLike,
     *,
     Ts: float,
     method: str = "zoh",
-    u_min: object = None,
-    u_max: object = None,
+    u_min: ArrayLike | None = None,
+    u_max: ArrayLike | None = None,
 ) -> PredictorController:
     """Sampled ESO (5.14a) + DOBP (5.14b)/(5.16) + FSA law (5.19) for an input-delay model.
 

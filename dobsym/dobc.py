@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector, check_nonneg_int
 from .errors import DesignError, ModelError
@@ -147,7 +148,7 @@ class DOBC:
         """Kv Phi, the (m, (r+1) q) gain on the stacked disturbance state w_r."""
         return self.K[:, self.model.n :]
 
-    def u(self, x_hat: object, w_hat_r: object) -> np.ndarray:
+    def u(self, x_hat: ArrayLike, w_hat_r: ArrayLike) -> np.ndarray:
         """Evaluate the DOBC law (3.10), u = Kx x_hat + Kv Phi w_hat_r.
 
         ``w_hat_r`` stacks [w, w', ..., w^{(r)}] ((r+1) q entries), or is a (r+1, q) array
@@ -222,7 +223,7 @@ class DOBC:
 def dobc(
     model: DisturbedModel,
     gamma: float,
-    R: object = None,
+    R: ArrayLike | None = None,
     *,
     r: int = 0,
     disturbance_bandwidth: float | None = None,
@@ -379,7 +380,7 @@ def dobc(
     return design
 
 
-def rejection_gain(model: DisturbedModel, Kx: object, Theta: object) -> np.ndarray:
+def rejection_gain(model: DisturbedModel, Kx: ArrayLike, Theta: ArrayLike) -> np.ndarray:
     """Static disturbance-rejection gain of (3.24)/(3.29) (Yang et al. 2011; Li et al. 2012).
 
     ``K~w = -[Theta (A + Bu Kx)^{-1} Bu]^{-1} Theta (A + Bu Kx)^{-1} Bw`` rejects constant

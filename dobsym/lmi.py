@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, check_positive
 from .errors import DesignError, SolverError
@@ -50,7 +51,7 @@ class LMIRegion:
         raise NotImplementedError
 
     @staticmethod
-    def from_matrices(N: object, M: object) -> LMIRegion:
+    def from_matrices(N: ArrayLike, M: ArrayLike) -> LMIRegion:
         """A general region from its characteristic matrices (N symmetric, M square)."""
         return _General(N, M)
 
@@ -63,7 +64,7 @@ class LMIRegion:
         """``-lambda_max(N + z M + conj(z) M^T)``: positive inside, negative outside."""
         return float(-np.max(np.linalg.eigvalsh(self.characteristic(z))))
 
-    def contains(self, z: object) -> bool | np.ndarray:
+    def contains(self, z: ArrayLike) -> bool | np.ndarray:
         """Membership of a point (bool) or of each entry of an array (bool array)."""
         if np.ndim(z) == 0:
             return self.margin(complex(z)) > 0  # type: ignore[arg-type]
@@ -203,7 +204,7 @@ class _General(LMIRegion):
     N_: np.ndarray
     M_: np.ndarray
 
-    def __init__(self, N: object, M: object) -> None:
+    def __init__(self, N: ArrayLike, M: ArrayLike) -> None:
         N_ = as_matrix("N", N, error=ValueError)
         d = N_.shape[0]
         M_ = as_matrix("M", M, rows=d, cols=d, error=ValueError)
@@ -481,7 +482,7 @@ def _initial_scalings(eso: ESO, K: np.ndarray, omega0: float) -> list[np.ndarray
 
 
 def lmi_observer_gain(
-    eso: ESO, K: object, region: LMIRegion, *, delta: float | None = None
+    eso: ESO, K: ArrayLike, region: LMIRegion, *, delta: float | None = None
 ) -> ObserverLMI:
     """ESO gain L of Lemma 3.4.1: maximize alpha subject to (3.20a)-(3.20c), L = P^{-1} Y.
 

@@ -16,6 +16,7 @@ from typing import Literal
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import check_nonneg_int
 from .errors import DesignError
@@ -96,7 +97,7 @@ class ESO:
 
     # --- gains ------------------------------------------------------------------------------
 
-    def place(self, poles: object, *, structure: Structure = "full") -> np.ndarray:
+    def place(self, poles: ArrayLike, *, structure: Structure = "full") -> np.ndarray:
         """Observer gain L (l x p) placing eig(A_bar - L C_bar) of (3.19) at ``poles``.
 
         Parameters
@@ -204,12 +205,12 @@ class ESO:
 
     # --- discretization and CasADi ----------------------------------------------------------
 
-    def discretize(self, L: object, Ts: float, *, method: str = "zoh") -> DiscreteObserver:
+    def discretize(self, L: ArrayLike, Ts: float, *, method: str = "zoh") -> DiscreteObserver:
         """Exact sampled observer of (3.17a): see :func:`discretize` and
         :class:`DiscreteObserver` (``"zoh"`` or ``"foh"`` hold on y, ZOH on u)."""
         return discretize(self, L, Ts, method)
 
-    def rhs_function(self, L: object) -> ca.Function:
+    def rhs_function(self, L: ArrayLike) -> ca.Function:
         """CasADi Function ``eso_rhs: (eta_hat, y, u) -> eta_hat_dot`` of (3.17a)."""
         L_ = _check_gain(self, L)
         eta = ca.SX.sym("eta_hat", self.l)
@@ -221,7 +222,7 @@ class ESO:
         return ca.Function("eso_rhs", [eta, y, u], [rhs], ["eta_hat", "y", "u"],
                            ["eta_hat_dot"])
 
-    def error_matrix(self, L: object) -> np.ndarray:
+    def error_matrix(self, L: ArrayLike) -> np.ndarray:
         """A_bar - L C_bar, the matrix of the estimation error dynamics (3.19)."""
         return observer_matrix(self, L)
 
@@ -250,14 +251,14 @@ def _check_observable(A: np.ndarray, C: np.ndarray) -> None:
 
 
 
-def _check_gain(eso: ESO, L: object) -> np.ndarray:
+def _check_gain(eso: ESO, L: ArrayLike) -> np.ndarray:
     from ._validation import as_matrix
 
     return as_matrix("L", L, rows=eso.l, cols=eso.p, rows_label=f"l = {eso.l}",
                      cols_label=f"p = {eso.p}", error=ValueError)
 
 
-def observer_matrix(eso: ESO, L: object) -> np.ndarray:
+def observer_matrix(eso: ESO, L: ArrayLike) -> np.ndarray:
     """The observer error matrix A_bar - L C_bar of (3.19)."""
     return eso.A - _check_gain(eso, L) @ eso.C
 
@@ -307,7 +308,7 @@ class DiscreteObserver:
                            ["eta_next", "eta_hat"])
 
 
-def discretize(eso: ESO, L: object, Ts: float, method: str = "zoh") -> DiscreteObserver:
+def discretize(eso: ESO, L: ArrayLike, Ts: float, method: str = "zoh") -> DiscreteObserver:
     """Exact discretization of the ESO (3.17a) by block-matrix exponentials (Van Loan)."""
     import scipy.linalg
 
@@ -343,7 +344,7 @@ def discretize(eso: ESO, L: object, Ts: float, method: str = "zoh") -> DiscreteO
 _POLE_TOL = 1e-9
 
 
-def _check_poles(name: str, poles: object, count: int) -> np.ndarray:
+def _check_poles(name: str, poles: ArrayLike, count: int) -> np.ndarray:
     """Poles as a complex vector of ``count`` entries, closed under conjugation."""
     try:
         lam = np.asarray(poles, dtype=complex).reshape(-1)
@@ -378,7 +379,7 @@ def _check_poles(name: str, poles: object, count: int) -> np.ndarray:
     return np.array(out, dtype=complex)
 
 
-def _is_nested(poles: object) -> bool:
+def _is_nested(poles: ArrayLike) -> bool:
     if isinstance(poles, np.ndarray):
         return poles.ndim == 2 and poles.shape[0] > 1 and poles.shape[1] > 1
     if isinstance(poles, (list, tuple)):
@@ -386,7 +387,7 @@ def _is_nested(poles: object) -> bool:
     return False
 
 
-def _as_list(poles: object, channels: int) -> list:
+def _as_list(poles: ArrayLike, channels: int) -> list:
     groups = list(poles)  # type: ignore[call-overload]
     if len(groups) != channels:
         raise ValueError(f"poles given per channel must have {channels} groups (one per "

@@ -25,6 +25,7 @@ import casadi as ca
 import numpy as np
 import scipy.integrate
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from ._validation import as_vector, check_choice, check_positive
 from .dobc import DOBC, dobc
@@ -248,8 +249,8 @@ def _shooting(opti: ca.Opti, model: DisturbedModel, gR: np.ndarray, sig: Signal,
 def solve_preview_ocp(
     model: DisturbedModel,
     gamma: float,
-    R: object,
-    x0: object,
+    R: ArrayLike,
+    x0: ArrayLike,
     w: Disturbance,
     *,
     T: float,
@@ -399,7 +400,7 @@ class BackwardSweep:
     Kv: np.ndarray
     terminal: str
 
-    def u(self, x: object, index: int = 0) -> np.ndarray:
+    def u(self, x: ArrayLike, index: int = 0) -> np.ndarray:
         """The optimal control (3.3) at t[index]: Kv (S(t) x + v(t))."""
         xv = as_vector("x", x, size=self.S.shape[1], error=ModelError)
         return self.Kv @ (self.S[index] @ xv + self.v[index])
@@ -408,7 +409,7 @@ class BackwardSweep:
 def backward_sweep(
     model: DisturbedModel,
     gamma: float,
-    R: object,
+    R: ArrayLike,
     w: Disturbance,
     *,
     T: float,
@@ -513,11 +514,11 @@ class ClosedLoopCost:
 def closed_loop_cost(
     model: DisturbedModel,
     law: Callable[[float, np.ndarray], Any],
-    x0: object,
+    x0: ArrayLike,
     w: Disturbance,
     *,
     gamma: float,
-    R: object = None,
+    R: ArrayLike | None = None,
     T: float,
     t0: float = 0.0,
     terminal: Literal["none", "are", "preview"] = "none",

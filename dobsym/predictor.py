@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector, check_nonneg_int, check_positive
 from .model import DisturbedModel
@@ -395,13 +396,13 @@ class DOBP:
         ``[t - h, t + Dt - h]`` (Def. 5.1), exactly. Returns an (n,) array."""
         return self._ctrl.term(history, t)
 
-    def xi(self, eta_hat: object) -> np.ndarray:
+    def xi(self, eta_hat: ArrayLike) -> np.ndarray:
         """xi = Psi(Dt) eta_hat, the ESO output (5.14b). Returns an (n,) array."""
         e = as_vector("eta_hat", eta_hat, size=self.Psi.shape[1], error=ValueError)
         return self.Psi @ e
 
     def predict(
-        self, x_hat: object, w_hat_r: object, history: ControlHistory, t: float
+        self, x_hat: ArrayLike, w_hat_r: ArrayLike, history: ControlHistory, t: float
     ) -> np.ndarray:
         """x_hat(t + Dt) by (5.11) from estimates of x(t) and w_r(t) and the control record.
 
@@ -416,7 +417,7 @@ class DOBP:
         w = as_vector("w_hat_r", w_arr, size=(self.r + 1) * q, error=ValueError)
         return self.Phi @ x + self.Gamma_w_stacked @ w + self.control_term(history, t)
 
-    def predict_eso(self, eta_hat: object, history: ControlHistory, t: float) -> np.ndarray:
+    def predict_eso(self, eta_hat: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
         """x_hat(t + Dt) = Psi(Dt) eta_hat(t) + Gamma_u u_{0-N}, the ESO-based predictor (5.16)."""
         return self.xi(eta_hat) + self.control_term(history, t)
 
@@ -581,13 +582,13 @@ class LechappePredictor:
     Phi: np.ndarray
     _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore
 
-    def x_p(self, x: object, history: ControlHistory, t: float) -> np.ndarray:
+    def x_p(self, x: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
         """The disturbance-free prediction x_p(t) of Table 5.1."""
         xv = as_vector("x", x, size=self.model.n, error=ValueError)
         return self.Phi @ xv + self._ctrl.term(history, t)
 
     def predict(
-        self, x: object, x_past: object, history: ControlHistory, t: float
+        self, x: ArrayLike, x_past: ArrayLike, history: ControlHistory, t: float
     ) -> np.ndarray:
         """x_hat(t + Dt) from x(t), x_past = x(t - Dt) and the control record."""
         xv = as_vector("x", x, size=self.model.n, error=ValueError)
@@ -631,7 +632,7 @@ class SanzPredictor:
     weights: np.ndarray
     _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore
 
-    def w_bar(self, w_hat_r: object) -> np.ndarray:
+    def w_bar(self, w_hat_r: ArrayLike) -> np.ndarray:
         """Taylor prediction w(t + Dt) ~ sum_i Dt^i/i! w_hat^{(i)}(t).
 
         ``w_hat_r`` is one stacked estimate ((r+1) q,) or a time-major array of them
@@ -649,7 +650,7 @@ class SanzPredictor:
         out = np.einsum("i,kiq->kq", c, W2.reshape(-1, r + 1, q))
         return out[0] if single else out
 
-    def integral(self, w_bar_window: object) -> np.ndarray:
+    def integral(self, w_bar_window: ArrayLike) -> np.ndarray:
         """Trapezoidal int_{t-Dt}^{t} e^{A(t-s)} Bw w_bar(s) ds from the samples of w_bar at
         ``t + nodes`` (array (intervals + 1, q), oldest first)."""
         q = self.model.q
@@ -661,13 +662,13 @@ class SanzPredictor:
                       error=ValueError)
         return np.einsum("jnq,jq->n", self.weights, W)
 
-    def x_p(self, x: object, history: ControlHistory, t: float) -> np.ndarray:
+    def x_p(self, x: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
         """The disturbance-free prediction x_p(t) of Table 5.1."""
         xv = as_vector("x", x, size=self.model.n, error=ValueError)
         return self.Phi @ xv + self._ctrl.term(history, t)
 
     def predict(
-        self, x: object, w_bar_window: object, history: ControlHistory, t: float
+        self, x: ArrayLike, w_bar_window: ArrayLike, history: ControlHistory, t: float
     ) -> np.ndarray:
         """x_hat(t + Dt) from x(t), the w_bar samples on [t - Dt, t] and the control record."""
         return self.x_p(x, history, t) + self.integral(w_bar_window)

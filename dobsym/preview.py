@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import scipy.integrate
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from ._validation import as_vector
 from .dobc import DOBC
@@ -315,7 +316,7 @@ def _tail(design: DOBC, kernel: _Kernel, H: float, mu: float, w_sup: float) -> f
 
 def preview_control(
     design: DOBC,
-    x: object,
+    x: ArrayLike,
     w: Disturbance,
     t: float = 0.0,
     *,
@@ -458,7 +459,7 @@ class PreviewTrajectory:
     tail_bound: float
 
 
-def _time_grid(t: object, name: str = "t") -> np.ndarray:
+def _time_grid(t: ArrayLike, name: str = "t") -> np.ndarray:
     tg = np.asarray(t, dtype=float).reshape(-1)
     if tg.size < 2:
         raise ValueError(f"{name} must have at least 2 instants; got {tg.size}")
@@ -469,9 +470,9 @@ def _time_grid(t: object, name: str = "t") -> np.ndarray:
 
 def preview_control_trajectory(
     design: DOBC,
-    x0: object,
+    x0: ArrayLike,
     w: Disturbance,
-    t: object,
+    t: ArrayLike,
     *,
     horizon: float | None = None,
 ) -> PreviewTrajectory:
@@ -573,7 +574,7 @@ class PreviewLaw:
         wv = self._signal.many(t + s_unit * h)
         return self._kernel.expF_apply(h, self.v[k]) + np.einsum("kij,kj->i", Kw, wv)
 
-    def __call__(self, t: float, x: object) -> np.ndarray:
+    def __call__(self, t: float, x: ArrayLike) -> np.ndarray:
         xv = np.asarray(x, dtype=float).reshape(-1)
         return self.design.Kx @ xv + self.design.Kv @ self.v_at(t)
 

@@ -50,6 +50,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector, check_choice, check_positive
 from .controller import Controller
@@ -372,20 +373,20 @@ def simulate(
     controller: Controller,
     *,
     t_final: float,
-    x0: object = None,
+    x0: ArrayLike | None = None,
     exogenous: object = None,
     measure: object = None,
     output: object = None,
-    x_op: object = None,
-    u_op: object = None,
-    eta_hat0: object = None,
-    u_prev: object = None,
-    actuator_min: object = None,
-    actuator_max: object = None,
+    x_op: ArrayLike | None = None,
+    u_op: ArrayLike | None = None,
+    eta_hat0: ArrayLike | None = None,
+    u_prev: ArrayLike | None = None,
+    actuator_min: ArrayLike | None = None,
+    actuator_max: ArrayLike | None = None,
     bounds: Mapping[int | str, tuple[float, float]] | None = None,
     state_names: Sequence[str] | None = None,
     gamma: float | None = None,
-    R: object = None,
+    R: ArrayLike | None = None,
     dt: float | None = None,
     integrator: str = "cvodes",
     rtol: float = 1e-8,
@@ -492,7 +493,7 @@ def simulate(
         raise ValueError("compile needs integrator='rk': CVODES cannot be generated as C "
                          "(use compile=False, or integrator='rk' with enough substeps)")
 
-    def _vec(name: str, v: object, size: int, default: np.ndarray) -> np.ndarray:
+    def _vec(name: str, v: ArrayLike, size: int, default: np.ndarray) -> np.ndarray:
         return default.copy() if v is None else as_vector(name, v, size=size, error=ValueError)
 
     xop = _vec("x_op", x_op, nx, np.array(case.x_op) if case is not None else np.zeros(nx))

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, check_positive
 from .errors import DesignError, ModelError, SolverError
@@ -104,7 +105,7 @@ class ClosedLoop:
 
 
 def _check_loop_inputs(
-    model: DisturbedModel, Kx: object, Kw0: object, eso: ESO, L: object
+    model: DisturbedModel, Kx: ArrayLike, Kw0: ArrayLike, eso: ESO, L: ArrayLike
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     if not isinstance(model, DisturbedModel):
         raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
@@ -134,7 +135,7 @@ def _check_loop_inputs(
 
 
 def closed_loop(
-    model: DisturbedModel, Kx: object, Kw0: object, eso: ESO, L: object
+    model: DisturbedModel, Kx: ArrayLike, Kw0: ArrayLike, eso: ESO, L: ArrayLike
 ) -> ClosedLoop:
     """Closed-loop matrices (4.6) for ``u = Kx x_hat + K_{w,0} w_hat`` (4.2) and the ESO (3.17a).
 
@@ -209,7 +210,7 @@ class CouplingBounds:
 def lmi_matrix(
     loop: ClosedLoop,
     bounds: CouplingBounds,
-    P: object,
+    P: ArrayLike,
     delta: float,
     tau: float,
     gamma_1: float,
@@ -306,7 +307,7 @@ class EllipsoidSolution:
     certified: bool
     status: str
 
-    def value(self, xi: object) -> np.ndarray:
+    def value(self, xi: ArrayLike) -> np.ndarray:
         """``xi^T shape xi`` (<= 1 inside E_i) for one point (2n + q,) or time-major rows."""
         X = np.atleast_2d(np.asarray(xi, dtype=float))
         if X.shape[-1] != self.shape.shape[0]:
@@ -315,7 +316,7 @@ class EllipsoidSolution:
         v = np.einsum("ti,ij,tj->t", X, self.shape, X)
         return v if np.ndim(xi) == 2 else v[0]
 
-    def boundary_point(self, direction: object) -> np.ndarray:
+    def boundary_point(self, direction: ArrayLike) -> np.ndarray:
         """The point of the boundary of E_i along ``direction`` (a nonzero (2n + q,) vector)."""
         d = np.asarray(direction, dtype=float).reshape(-1)
         if d.shape != (self.shape.shape[0],) or not np.any(d):
@@ -327,7 +328,7 @@ class EllipsoidSolution:
 def check_solution(
     loop: ClosedLoop,
     bounds: CouplingBounds,
-    P: object,
+    P: ArrayLike,
     delta: float,
     tau: float,
     gamma_1: float,
@@ -826,11 +827,11 @@ def _assembled_loop(model: DisturbedModel, Kx: np.ndarray, Kw: np.ndarray, eso: 
 
 def instability_threshold(
     model: DisturbedModel,
-    Kx: object,
-    Kw0: object,
+    Kx: ArrayLike,
+    Kw0: ArrayLike,
     eso: ESO,
-    L: object,
-    delta_A: object,
+    L: ArrayLike,
+    delta_A: ArrayLike,
     *,
     bracket: tuple[float, float],
     samples: int = 200,

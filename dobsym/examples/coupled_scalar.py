@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._base import CaseStudy, build_case
 
@@ -126,7 +127,7 @@ class CoupledTrajectory:
 
 
 def simulate_coupled(
-    beta: float, xi0: object, t: object, *, Kw0: float = -1.0, rtol: float = 1e-9
+    beta: float, xi0: ArrayLike, t: ArrayLike, *, Kw0: float = -1.0, rtol: float = 1e-9
 ) -> CoupledTrajectory:
     """Simulate (4.12) ``x' = (1 + beta) x + u + sin t`` with ``u = -2 x_hat + Kw0 w_hat`` and
     the ESO (3.17a) (r = 0, L = [41, 400]) from ``xi(0) = [x, x - x_hat, w - w_hat]`` (4.3).
@@ -223,7 +224,7 @@ def stability_study(
     return StabilityStudy(cert, table, trajs, lim, d_lim, lim2, d_lim2, unstable, no_comp)
 
 
-def _fmt_matrix(M: object) -> str:
+def _fmt_matrix(M: ArrayLike) -> str:
     rows = np.atleast_2d(np.asarray(M, dtype=float))
     return "[" + "; ".join(", ".join(f"{v:.4g}" for v in r) for r in rows) + "]"
 

@@ -20,6 +20,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from ._base import CaseStudy, build_case
 
@@ -146,7 +147,7 @@ def predictor_study(
     Omega: float = 0.5,
     horizon: float = 0.5,
     *,
-    L: object = None,
+    L: ArrayLike | None = None,
     T: float = 15.0,
     loop: Literal["dobp", "lechappe", "sanz"] = "dobp",
     substeps: int = 10,

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._base import CaseStudy, build_case
 
@@ -78,7 +79,7 @@ GLUCOSE_MEALS: tuple[tuple[float, float], ...] = ((8 * 60.0, 50.0), (14 * 60.0, 
 
 
 def meal_appearance(
-    t: object,
+    t: ArrayLike,
     meals: Sequence[tuple[float, float]] = GLUCOSE_MEALS,
     *,
     V_G: float = GLUCOSE_PARAMS["V_G"],
