@@ -52,8 +52,8 @@ def delay_samples(h: float, Ts: float) -> int:
 def _linear_maps(f: ca.Function, sizes: tuple[int, ...]) -> list[list[np.ndarray]]:
     """Jacobians of every output of ``f`` with respect to every input (f is linear)."""
     args = [ca.SX.sym(f"a{i}", s) for i, s in enumerate(sizes)]
-    outs = f(*args)
-    outs = list(outs) if isinstance(outs, (list, tuple)) else [outs]
+    res = f(*args)
+    outs = list(res) if isinstance(res, (list, tuple)) else [res]
     return [[np.array(ca.evalf(ca.jacobian(o, a)), dtype=float) for a in args] for o in outs]
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import Any, NoReturn, cast
 
 import numpy as np
 import scipy.linalg
@@ -67,12 +68,12 @@ class LMIRegion:
     def contains(self, z: ArrayLike) -> bool | np.ndarray:
         """Membership of a point (bool) or of each entry of an array (bool array)."""
         if np.ndim(z) == 0:
-            return self.margin(complex(z)) > 0  # type: ignore[arg-type]
+            return self.margin(complex(cast(complex, z))) > 0  # a number or a 0-d array
         arr = np.asarray(z, dtype=complex)
         return np.array([self.margin(v) > 0 for v in arr.ravel()]).reshape(arr.shape)
 
     def __contains__(self, z: object) -> bool:
-        return bool(self.contains(complex(z)))  # type: ignore[arg-type]
+        return bool(self.contains(complex(cast(complex, z))))  # TypeError if not a number
 
     def __and__(self, other: LMIRegion) -> Intersection:
         if not isinstance(other, LMIRegion):
@@ -402,9 +403,10 @@ class _Problem:
 
     def _verify(self, delta: float, status: str) -> _Solved | str:
         q = self.eso.q
-        Ps = 0.5 * (self.P.value + self.P.value.T)
+        P = _value(self.P)
+        Ps = 0.5 * (P + P.T)
         Ys = np.asarray(self.Y.value)
-        As, Cs, Bs = self.As.value, self.Cs.value, self.Bs.value
+        As, Cs, Bs = _value(self.As), _value(self.Cs), _value(self.Bs)
         try:
             ch = np.linalg.cholesky(Ps)
         except np.linalg.LinAlgError:
@@ -419,7 +421,7 @@ class _Problem:
         eig = np.linalg.eigvals(self.eso.A - (self.T[:, None] * Ls / self.c) @ self.eso.C)
         margins = {
             "3.20a": float(np.max(np.linalg.eigvalsh(La))),
-            "3.20b": float(np.min(np.linalg.eigvalsh(Ps - a_s * self.G.value))),
+            "3.20b": float(np.min(np.linalg.eigvalsh(Ps - a_s * _value(self.G)))),
             "3.20c": float(np.max(np.linalg.eigvalsh(0.5 * (Lc + Lc.T)))),
             "P": float(np.min(np.linalg.eigvalsh(Ps))),
             "region": float(min(self.region.margin(z) for z in eig)),
@@ -612,8 +614,7 @@ def lmi_observer_gain(
     if not good:
         _fail(statuses, f"every delta tried in [{grid[0]:g}, {grid[-1]:g}]")
     _, ib = max(good)
-    best = sols[ib]
-    assert best is not None  # for the type checker: ib indexes a solved point
+    best = cast(_Solved, sols[ib])  # ib indexes a solved point (good lists only those)
     # bounded Brent search on log(delta) between the neighbouring grid points
     lo_x = math.log(grid[ib - 1]) if ib > 0 else math.log(grid[0] / 10)
     hi_x = math.log(grid[ib + 1]) if ib + 1 < len(grid) else math.log(0.999 * dmax)
@@ -635,7 +636,15 @@ def lmi_observer_gain(
     return prob.result(best, tuple(search))
 
 
-def _fail(statuses: list[str], where: str) -> None:
+def _value(x: Any) -> np.ndarray:
+    """``x.value`` of a solved cvxpy Variable / set Parameter (cvxpy types it Optional)."""
+    v = x.value
+    if v is None:
+        raise RuntimeError(f"internal: cvxpy {x.name()} has no value after an optimal solve")
+    return v
+
+
+def _fail(statuses: list[str], where: str) -> NoReturn:
     if statuses and all(s.startswith("infeasible") for s in statuses):
         raise DesignError(f"the LMIs (3.20a)-(3.20c) of Lemma 3.4.1 are infeasible for {where}"
                           " (try a larger region, a smaller delta or a lower r)")

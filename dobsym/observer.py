@@ -11,8 +11,9 @@ with A_bar = [[A, Bw Pi], [0, Upsilon]], Pi = [I_q, 0], Upsilon the block shift,
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, cast
 
 import casadi as ca
 import numpy as np
@@ -91,9 +92,9 @@ class ESO:
         for name, val in (("A", Abar), ("Bu", Bu), ("C", C), ("Bw", Bw)):
             val.flags.writeable = False
             object.__setattr__(self, name, val)
-        for name, val in (("model", model), ("r", r_), ("l", l), ("n", n), ("q", q), ("m", m),
-                          ("p", p)):
-            object.__setattr__(self, name, val)
+        for name, attr in (("model", model), ("r", r_), ("l", l), ("n", n), ("q", q), ("m", m),
+                           ("p", p)):
+            object.__setattr__(self, name, attr)
 
     # --- gains ------------------------------------------------------------------------------
 
@@ -388,7 +389,7 @@ def _is_nested(poles: ArrayLike) -> bool:
 
 
 def _as_list(poles: ArrayLike, channels: int) -> list:
-    groups = list(poles)  # type: ignore[call-overload]
+    groups = list(cast("Iterable[Any]", poles))  # _is_nested(poles): a list/tuple/2-D array
     if len(groups) != channels:
         raise ValueError(f"poles given per channel must have {channels} groups (one per "
                          f"state channel); got {len(groups)}")

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -34,6 +34,9 @@ from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector, check_nonneg_int, check_positive
 from .model import DisturbedModel
+
+if TYPE_CHECKING:
+    from .lmi import LMIRegion
 
 __all__ = [
     "ControlHistory",
@@ -548,7 +551,7 @@ def dobp(model: DisturbedModel, horizon: float, *, r: int) -> DOBP:
                 mu=_mu(model.A, model.Bw, r_, Dt), _ctrl=ctrl)
 
 
-def dobp_observer_gain(predictor: DOBP, region: object, *, delta: float | None = None) -> Any:
+def dobp_observer_gain(predictor: DOBP, region: LMIRegion, *, delta: float | None = None) -> Any:
     """ESO gain L for the predictor (Sec. 5.3): Lemma 3.4.1 with (3.20b) replaced by
     P - alpha Psi(Dt)^T Psi(Dt) >= 0, i.e. :func:`dobsym.lmi_observer_gain` with K = Psi(Dt).
 

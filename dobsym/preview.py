@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import scipy.integrate
@@ -58,6 +58,11 @@ class Signal:
     Every evaluation checks the dimension and finiteness and raises :class:`dobsym.ModelError`
     naming the time of the offending value.
     """
+
+    fun: Callable[[float], Any] | None
+    samples: tuple[np.ndarray, np.ndarray] | None
+    t_lo: float
+    t_hi: float
 
     def __init__(self, w: Disturbance, q: int, *, name: str = "w") -> None:
         self.q = q
@@ -114,7 +119,8 @@ class Signal:
                 )
             return np.array([np.interp(t, ts, ws[:, j]) for j in range(self.q)])
         try:
-            val = np.asarray(self.fun(float(t)), dtype=float)  # type: ignore[misc]
+            fun = cast("Callable[[float], Any]", self.fun)  # samples is None: fun is set
+            val = np.asarray(fun(float(t)), dtype=float)
         except (TypeError, ValueError) as exc:
             raise ModelError(f"{self.name}(t) must return {self.q} real numbers ({exc})") from exc
         if val.size != self.q or val.ndim > 2 or (val.ndim == 2 and 1 not in val.shape):
@@ -275,7 +281,7 @@ def _v_callable(kernel: _Kernel, sig: Signal, t: float, H: float) -> tuple[np.nd
 
 
 def _v_samples(kernel: _Kernel, sig: Signal, t: float, H: float) -> tuple[np.ndarray, float]:
-    ts, ws = sig.samples  # type: ignore[misc]
+    ts, ws = cast("tuple[np.ndarray, np.ndarray]", sig.samples)  # only for sampled signals
     inner = ts[(ts > t) & (ts < t + H)]
     bps = np.concatenate([[t], inner, [t + H]])
     wb = sig.many(bps)

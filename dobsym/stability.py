@@ -38,8 +38,9 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
@@ -496,10 +497,11 @@ class _LMIProblem:
             return None, math.nan, status
         s = self.s
         P_orig = self.P.value / s[:, None] / s[None, :]
-        sol = check_solution(self.loop, bounds, P_orig, delta, float(self.tau.value),
-                             float(self.g1.value), float(self.g2.value), rho=self.rho,
-                             margin=self.eps / 10, status=status)
-        return sol, float(self.v.value), status
+        # np.asarray: cvxpy types .value as Optional; all are set once the solve is optimal
+        sol = check_solution(self.loop, bounds, P_orig, delta, float(np.asarray(self.tau.value)),
+                             float(np.asarray(self.g1.value)), float(np.asarray(self.g2.value)),
+                             rho=self.rho, margin=self.eps / 10, status=status)
+        return sol, float(np.asarray(self.v.value)), status
 
 
 def _delta_grid(loop: ClosedLoop, deltas: Sequence[float] | None) -> np.ndarray:
@@ -540,7 +542,7 @@ def _search_delta(
         ok = sol is not None and sol.lmi_certified and (objective != "initial" or sol.in_ball)
         m = sign * val if ok else -math.inf
         cache[d] = m
-        if ok and (best is None or m > best[0]):
+        if ok and sol is not None and (best is None or m > best[0]):
             best = (m, sol)
         return m
 
@@ -689,7 +691,7 @@ def stability_certificate(
         # E_0 itself satisfies (4.8)-(4.9): it is also a valid (if larger) attractive set.
         att = ini
     feasible = att is not None and ini is not None and att.certified and ini.certified
-    if feasible:
+    if feasible and att is not None:
         status, msg = "certified", (
             f"(4.8)-(4.9) hold: trajectories from E_0 keep |x| <= {rho_:g} and approach "
             f"E_inf^perp (|x| <= {att.radius_x:.4g}) with decay rate {att.delta / 2:.4g}")
@@ -751,14 +753,14 @@ def certify_coupling(
 
     sol, statuses = _search_delta(loop, bounds, objective="ball", rho=rho_, eps=eps, grid=grid,
                                   refine=bool(ball_condition), accept=accept)
-    ok = sol is not None and accept(sol, 0.0)
-    return CouplingCheck(bool(ok), sol.delta if ok else math.nan, sol if ok else None,
-                         bool(ball_condition), tuple(statuses))
+    if sol is not None and accept(sol, 0.0):
+        return CouplingCheck(True, sol.delta, sol, bool(ball_condition), tuple(statuses))
+    return CouplingCheck(False, math.nan, None, bool(ball_condition), tuple(statuses))
 
 
 def _check_bracket(bracket: object) -> tuple[float, float]:
     try:
-        lo, hi = (float(v) for v in bracket)  # type: ignore[union-attr]
+        lo, hi = (float(v) for v in cast("Iterable[Any]", bracket))  # TypeError if not
     except (TypeError, ValueError) as exc:
         raise ValueError(f"bracket must be a pair (lo, hi) of numbers; got {bracket!r}") from exc
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):

@@ -224,7 +224,7 @@ def stability_study(
     return StabilityStudy(cert, table, trajs, lim, d_lim, lim2, d_lim2, unstable, no_comp)
 
 
-def _fmt_matrix(M: ArrayLike) -> str:
+def _fmt_matrix(M: object) -> str:
     rows = np.atleast_2d(np.asarray(M, dtype=float))
     return "[" + "; ".join(", ".join(f"{v:.4g}" for v in r) for r in rows) + "]"
 

@@ -34,7 +34,6 @@ from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
-from numpy.typing import ArrayLike
 
 from ._base import CaseStudy, build_case
 
@@ -79,7 +78,7 @@ GLUCOSE_MEALS: tuple[tuple[float, float], ...] = ((8 * 60.0, 50.0), (14 * 60.0, 
 
 
 def meal_appearance(
-    t: ArrayLike,
+    t: float | np.ndarray | ca.SX | ca.MX,
     meals: Sequence[tuple[float, float]] = GLUCOSE_MEALS,
     *,
     V_G: float = GLUCOSE_PARAMS["V_G"],
@@ -89,9 +88,10 @@ def meal_appearance(
 
     Works on numbers, numpy arrays and CasADi symbols alike.
     """
-    total = 0
+    total: Any = 0
     for t_meal, grams in meals:
-        s = t - t_meal
+        s: Any = t - t_meal
+        on: Any
         if isinstance(t, (ca.SX, ca.MX)):
             on = ca.if_else(s >= 0, s * ca.exp(-s / tau_m), 0)
         else:
@@ -209,12 +209,11 @@ def controllers(case: CaseStudy | None = None, *, observer: str = "lmi",
     K_rej = np.hstack([d2.Kx, rejection_gain(model, d2.Kx, model.Cz), pad])
     K_r0 = np.hstack([d0.K, pad])
     lim = -np.asarray(case.u_op)  # u_I >= 0
-    kw = {"Ts": Ts, "method": "foh"}
     return {
-        "rejection": controller(K_rej, eso, L, u_min=lim, **kw),
-        "dobc_r0": controller(K_r0, eso, L, u_min=lim, **kw),
-        "dobc_r2": controller(d2, eso, L, u_min=lim, **kw),
-        "dobc_r2_unconstrained": controller(d2, eso, L, **kw),
+        "rejection": controller(K_rej, eso, L, u_min=lim, Ts=Ts, method="foh"),
+        "dobc_r0": controller(K_r0, eso, L, u_min=lim, Ts=Ts, method="foh"),
+        "dobc_r2": controller(d2, eso, L, u_min=lim, Ts=Ts, method="foh"),
+        "dobc_r2_unconstrained": controller(d2, eso, L, Ts=Ts, method="foh"),
     }
 
 

@@ -88,7 +88,7 @@ MAGLEV_PARAMS = {
 }
 
 
-def _rhs(x: ca.SX, V: ca.SX, zt_dot: ca.SX, p: dict) -> ca.SX:
+def _rhs(x: ca.SX, V: ca.SX, zt_dot: ca.SX | float, p: dict) -> ca.SX:
     current, zdot, gap = x[0], x[1], x[2]
     gap_dot = zt_dot - zdot
     leff = p["L_c"] + p["N_c"] * p["A_p"] * p["k_b"] / gap
