@@ -46,7 +46,7 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import casadi as ca
 import numpy as np
@@ -58,6 +58,7 @@ from .errors import SolverError
 
 __all__ = ["SimulationDiverged", "SimulationResult", "simulate"]
 
+_Sym = TypeVar("_Sym", ca.SX, ca.MX)  # saturation keeps the symbol class
 _INTEGRATORS = ("cvodes", "rk")
 _CHUNK = 2000  # steps per compiled mapaccum call
 _JIT_FLAGS = ("-O2",)
@@ -311,10 +312,12 @@ def _segment(dae: dict, plugin: str, opts: dict, substeps: int) -> ca.Function:
 
 
 def _guard(plugin: str, integ: ca.Function, hold: ca.Function, alive: ca.MX,
-           *args: ca.MX) -> list[ca.MX]:
+           *args: ca.MX) -> Sequence[ca.MX]:
     """Advance only while ``alive``: a CVODES call is skipped (Switch), RK4 is selected."""
     if plugin == "cvodes":
-        return ca.Function.if_else("guarded_advance", integ, hold)(alive, *args)
+        # a multi-output Function call returns its outputs as a tuple (stubs: a single MX)
+        return cast("Sequence[ca.MX]",
+                    ca.Function.if_else("guarded_advance", integ, hold)(alive, *args))
     a, b = integ(*args), hold(*args)
     return [ca.if_else(alive, ai, bi) for ai, bi in zip(a, b, strict=True)]
 
@@ -352,7 +355,8 @@ def _jit(fn: ca.Function, compiler: str) -> tuple[ca.Function, dict[int, ca.Func
     tmp = tempfile.mkdtemp(prefix="dobsym_jit_")
     try:
         sx = fn.sx_in()
-        opts = {"jit": True, "compiler": "shell", "jit_name": fn.name(), "jit_cleanup": False,
+        opts: dict[str, Any] = {
+                "jit": True, "compiler": "shell", "jit_name": fn.name(), "jit_cleanup": False,
                 "jit_temp_suffix": True,
                 "jit_options": {"compiler": compiler, "flags": list(_JIT_FLAGS),
                                 "verbose": False, "directory": tmp + os.sep, "cleanup": False}}
@@ -493,7 +497,7 @@ def simulate(
         raise ValueError("compile needs integrator='rk': CVODES cannot be generated as C "
                          "(use compile=False, or integrator='rk' with enough substeps)")
 
-    def _vec(name: str, v: ArrayLike, size: int, default: np.ndarray) -> np.ndarray:
+    def _vec(name: str, v: ArrayLike | None, size: int, default: np.ndarray) -> np.ndarray:
         return default.copy() if v is None else as_vector(name, v, size=size, error=ValueError)
 
     xop = _vec("x_op", x_op, nx, np.array(case.x_op) if case is not None else np.zeros(nx))
@@ -511,6 +515,7 @@ def simulate(
         "actuator_min", np.broadcast_to(actuator_min, (m,)), size=m, error=ValueError)
     a_hi = None if actuator_max is None else as_vector(
         "actuator_max", np.broadcast_to(actuator_max, (m,)), size=m, error=ValueError)
+    gamma_: float | None
     if gamma is None and controller.design is not None:
         gamma_ = float(controller.design.gamma)
     else:
@@ -556,7 +561,7 @@ def simulate(
         raise ValueError("exogenous gives non-finite values at t = 0 (was it written with numpy "
                          "instead of casadi operations?)")
 
-    def sat(u: ca.SX) -> ca.SX:
+    def sat(u: _Sym) -> _Sym:
         if a_lo is not None:
             u = ca.fmax(u, ca.DM(a_lo))
         if a_hi is not None:
@@ -646,14 +651,18 @@ def simulate(
         E = S[nx:nx + l]
         B = ca.reshape(S[nx + l:], m, D + 1)  # column j: u_{k-D-1+j}
         y_k = meas_f(X)
-        eta_next, u_k = controller.step(E, y_k, B[:, D])
-        eta_hat_k = controller.estimate(E, y_k, B[:, D])
+        step, estimate = controller.step, controller.estimate
+        if step is None or estimate is None:  # set on every sampled controller (Ts given)
+            raise RuntimeError("internal: a sampled controller without step/estimate")
+        eta_next, u_k = step(E, y_k, B[:, D])
+        eta_hat_k = estimate(E, y_k, B[:, D])
         u_main = B[:, 1] if D >= 1 else u_k
         segs = [(B[:, 0], frac), (u_main, period - frac)] if frac > 0 else [(u_main, period)]
         ua_k = sat(segs[0][0])
         Xm = ca.MX.sym("xi", nx)
         Tm = ca.MX.sym("t0")
         Us = [ca.MX.sym(f"u{i}", m) for i in range(len(segs))]
+        qi: ca.MX | float
         xi, qi, t_seg = Xm, 0, Tm
         for (_, h_seg), Ui in zip(segs, Us, strict=True):
             res = seg(x0=xi, p=ca.vertcat(sat(Ui), t_seg, h_seg))
@@ -711,10 +720,12 @@ def simulate(
         t_row = np.ascontiguousarray(t_grid[k0:k0 + nk])
         S_c, smp_c, q_c = np.empty((nk, ns)), np.empty((nk, nsmp)), np.empty((nk, nquad))
         buf, evaluate = loops[nk].buffer()
+        # ignores: casadi's stub wants (buffer, size) where its typemap takes a memoryview,
+        # and numpy's stub gives ndarray __buffer__ only for Python >= 3.12
         for i, a in enumerate((s_k, t_row)):
-            buf.set_arg(i, memoryview(a))
+            buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
         for i, a in enumerate((S_c, smp_c, q_c)):
-            buf.set_res(i, memoryview(a))
+            buf.set_res(i, memoryview(a))  # type: ignore[call-arg, arg-type]
         try:
             evaluate()
             if buf.ret() != 0:  # rerun through the ordinary call to get the error message
