@@ -37,7 +37,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -46,6 +46,9 @@ from numpy.typing import ArrayLike
 from ._validation import as_vector, check_choice, check_nonneg_int
 from .controller import Controller, PredictorController
 from .errors import DobsymError
+
+if TYPE_CHECKING:
+    from .observer import DiscreteObserver
 
 __all__ = [
     "CBuildError",
@@ -209,6 +212,16 @@ def _check_controller(ctrl: object) -> AnyController:
     return ctrl
 
 
+def _sampled(ctrl: AnyController) -> tuple[ca.Function, DiscreteObserver, float]:
+    """``step``, ``discrete`` and ``Ts`` of a controller that passed :func:`_check_controller`."""
+    step, d, Ts = ctrl.step, ctrl.discrete, ctrl.Ts
+    if step is None or d is None or Ts is None:
+        raise ValueError(
+            "generate_c needs a sampled controller: build it with dobsym.controller(..., Ts=...)"
+        )
+    return step, d, Ts
+
+
 def _template(name: str) -> str:
     """A C template: from the installed package data ``dobsym.templates``, or, when dobsym is
     imported from a source checkout (e.g. ``python -m pytest`` at the repository root), from
@@ -225,7 +238,7 @@ def _fill(text: str, values: dict[str, str]) -> str:
     return out
 
 
-def _docs(ctrl: AnyController, d: object) -> dict[str, str]:
+def _docs(ctrl: AnyController, d: DiscreteObserver) -> dict[str, str]:
     """The controller-specific text of the header and README (already filled)."""
     r, Ts, meth = ctrl.eso.r, f"{d.Ts:.17g}", d.method.upper()
     lim = f"u_min = {_fmt_limits(ctrl.u_min)}, u_max = {_fmt_limits(ctrl.u_max)}"
@@ -297,7 +310,7 @@ def _fmt_limits(v: np.ndarray | None) -> str:
 
 
 def generate_c(
-    controller: Controller,
+    controller: AnyController,
     out_dir: str | os.PathLike[str],
     *,
     name: str = "dobsym_controller",
@@ -328,7 +341,7 @@ def generate_c(
     ctrl = _check_controller(controller)
     name = _check_name(name)
     check_choice("precision", precision, ("double", "float"))
-    step = ctrl.step
+    step, d, _ = _sampled(ctrl)
     if not step.is_a("SXFunction"):
         step = step.expand()  # pragma: no cover - controller() builds SX already
     out = Path(out_dir)
@@ -340,7 +353,6 @@ def generate_c(
                                 "with_header": False})
     cg.add(step)
     cg.generate(str(out) + os.sep)
-    d = ctrl.discrete
     prec_note = (
         "Single precision: the round-off of this build against the double-precision design is "
         "bounded by `dobsym.roundoff_bound(controller, trace, \"float\")`, reported by "
@@ -417,7 +429,7 @@ def _default_disturbance(horizon: float, q: int) -> Callable[[float], np.ndarray
 
 
 def record_trace(
-    controller: Controller,
+    controller: AnyController,
     steps: int = 1000,
     *,
     disturbance: Callable[[float], object] | None = None,
@@ -440,14 +452,16 @@ def record_trace(
         raise ValueError("steps must be at least 1; got 0")
     model = ctrl.eso.model
     n, m, q, p, l = model.n, model.m, model.q, model.p, ctrl.state_size
-    pc = isinstance(ctrl, PredictorController)
-    register = [np.zeros(m) for _ in range(ctrl.delay_samples if pc else 0)]
-    Ts = ctrl.Ts
+    register = [np.zeros(m) for _ in range(ctrl.delay_samples
+                                           if isinstance(ctrl, PredictorController) else 0)]
+    step, _, Ts = _sampled(ctrl)
     Ad, Bd = _zoh(model.A, np.hstack([model.Bu, model.Bw]), Ts)
     wfun = disturbance if disturbance is not None else _default_disturbance(N * Ts, q)
     x = np.zeros(n) if x0 is None else as_vector("x0", x0, size=n, error=ValueError)
     rng = np.random.default_rng(seed)
-    out = {k: [] for k in ("t", "x", "w", "y", "u_prev", "eta", "u", "eta_next", "sat")}
+    out: dict[str, list[Any]] = {
+        k: [] for k in ("t", "x", "w", "y", "u_prev", "eta", "u", "eta_next", "sat")
+    }
     eta = np.zeros(l)
     u_prev = np.zeros(m)
     for k in range(N):
@@ -455,11 +469,14 @@ def record_trace(
         w = as_vector("disturbance(t)", np.atleast_1d(np.asarray(wfun(t), dtype=float)),
                       size=q, error=ValueError)
         y = model.Cy @ x + (noise * rng.standard_normal(p) if noise else 0.0)
-        eta_next, u = (np.asarray(v, dtype=float).reshape(-1) for v in ctrl.step(eta, y, u_prev))
-        if pc:
+        eta_next, u = (np.asarray(v, dtype=float).reshape(-1) for v in step(eta, y, u_prev))
+        if isinstance(ctrl, PredictorController):
             u_raw = np.asarray(ctrl.law(eta, y, u_prev), dtype=float).reshape(-1)
         else:
-            u_raw = ctrl.K @ np.asarray(ctrl.estimate(eta, y, u_prev), dtype=float).reshape(-1)
+            estimate = ctrl.estimate
+            if estimate is None:  # set on every sampled Controller
+                raise RuntimeError("internal: a sampled controller without estimate")
+            u_raw = ctrl.K @ np.asarray(estimate(eta, y, u_prev), dtype=float).reshape(-1)
         for key, val in (("t", t), ("x", x), ("w", w), ("y", y), ("u_prev", u_prev),
                          ("eta", eta), ("u", u), ("eta_next", eta_next)):
             out[key].append(val)
@@ -500,7 +517,7 @@ def _abs_power_sum(Phi: np.ndarray, *, max_terms: int = 1_000_000) -> np.ndarray
 
 
 def roundoff_bound(
-    controller: Controller, trace: ClosedLoopTrace, precision: Precision
+    controller: AnyController, trace: ClosedLoopTrace, precision: Precision
 ) -> tuple[np.ndarray, np.ndarray]:
     """First-order a priori bound on |C - Python| for u and for the carried state eta.
 
@@ -523,7 +540,7 @@ def roundoff_bound(
     eps = _UNIT_ROUNDOFF[precision] + _UNIT_ROUNDOFF["double"]
     if isinstance(ctrl, PredictorController):
         return _predictor_roundoff_bound(ctrl, trace, eps)
-    d = ctrl.discrete
+    _, d, _ = _sampled(ctrl)
     l, m, p = ctrl.eso.l, ctrl.eso.m, ctrl.eso.p
     Phi, Gu, G2 = d.Phi, d.Gamma_u, d.Gamma_2
     Gy = d.Gamma_1 - d.Gamma_2
@@ -675,7 +692,7 @@ def _rel(diff: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def verify_c(
-    controller: Controller,
+    controller: AnyController,
     out_dir: str | os.PathLike[str],
     *,
     steps: int = 1000,
