@@ -66,21 +66,32 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from . import design_delay as _dd
 from ._validation import as_matrix
-from .codegen import CPackage, CVerification, _zoh, generate_c, record_trace, verify_c
+from .codegen import (
+    CPackage,
+    CVerification,
+    Precision,
+    _zoh,
+    generate_c,
+    record_trace,
+    verify_c,
+)
 from .controller import Controller, PredictorController, controller
 from .dobc import DOBC, dobc
 from .errors import DesignError, ModelError, SolverError
 from .model import DisturbedModel
 from .observer import ESO
+
+if TYPE_CHECKING:
+    from .lmi import LMIRegion
 
 __all__ = ["DesignSpec", "DesignResult", "ModelFileError", "builtin_maglev", "load_design_file",
            "parse_design", "run_design", "sampled_closed_loop"]
@@ -130,7 +141,7 @@ class DesignSpec:
     method: str
     u_min: np.ndarray | None
     u_max: np.ndarray | None
-    precision: str
+    precision: Precision
     description: str = ""
     text: str = ""
     law: str = "dobc"
@@ -268,12 +279,13 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
                  text: str = "") -> DesignSpec:
     """Validate the contents of a model file (see the module docstring) into a DesignSpec."""
     top = _section(data, "")
-    for sec in _REQUIRED_SECTIONS:
-        if sec not in top:
-            raise ModelFileError(sec, f"missing required table [{sec}]")
+    for req in _REQUIRED_SECTIONS:
+        if req not in top:
+            raise ModelFileError(req, f"missing required table [{req}]")
     sec = {s: _section(top, s) for s in _KEYS if s}
     mdl = sec["model"]
-    mats = {k: _matrix(f"model.{k}", mdl[k]) for k in ("A", "Bu", "Bw", "Cy", "Cz") if k in mdl}
+    mats: dict[str, Any] = {k: _matrix(f"model.{k}", mdl[k])
+                            for k in ("A", "Bu", "Bw", "Cy", "Cz") if k in mdl}
     delay = _number("model.delay", mdl.get("delay", 0.0))
     if delay < 0:
         raise ModelFileError("model.delay", f"must be >= 0; got {delay!r}")
@@ -301,6 +313,7 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
     if "delta" in obs and "region" not in obs:
         raise ModelFileError("observer.delta", "only applies with observer.region")
     l = model.n + (r + 1) * model.q
+    observer: dict[str, Any]
     if "L" in obs:
         observer = {"L": _matrix("observer.L", obs["L"], rows=l, cols=model.p,
                                  rows_label=f"l = n + (r+1) q = {l}",
@@ -343,7 +356,8 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
     if "u_min" in lims and "u_max" in lims and np.any(lims["u_min"] > lims["u_max"]):
         raise ModelFileError("saturation", "u_min must not exceed u_max")
     cg = sec["codegen"]
-    precision = _choice("codegen.precision", cg.get("precision", "double"), ("double", "float"))
+    precision = cast(Precision, _choice("codegen.precision", cg.get("precision", "double"),
+                                        ("double", "float")))
     pkg_name = cg.get("name", top.get("name", name))
     from .codegen import _check_name
 
@@ -362,7 +376,8 @@ def load_design_file(path: str | os.PathLike[str]) -> DesignSpec:
     try:
         import tomllib
     except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
+        # no-redef when checked as Python >= 3.11; unused when checked as 3.10 (no tomllib)
+        import tomli as tomllib  # type: ignore[no-redef, unused-ignore]
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -401,6 +416,8 @@ def sampled_closed_loop(ctrl: Controller) -> np.ndarray:
     """
     model = ctrl.eso.model
     d = ctrl.discrete
+    if d is None:
+        raise ValueError("sampled_closed_loop needs a sampled controller (built with Ts=...)")
     Ad, Bd = _zoh(model.A, model.Bu, d.Ts)
     K, Phi, Gu, G2, Cy = ctrl.K, d.Phi, d.Gamma_u, d.Gamma_2, model.Cy
     Gy = d.Gamma_1 - d.Gamma_2
@@ -419,7 +436,7 @@ def _lmi_gain(spec: DesignSpec, eso: ESO, K: np.ndarray) -> tuple[np.ndarray, An
         raise ModelFileError("observer.region", "LMI regions need dobsym.lmi, which is not "
                              "available in this installation") from None
     reg = spec.observer["region"]
-    parts = []
+    parts: list[LMIRegion] = []
     if "disk" in reg:
         parts.append(Disk(*reg["disk"]))
     if "half_plane" in reg:
@@ -464,8 +481,8 @@ def _compute(spec: DesignSpec) -> tuple[DOBC, ESO, np.ndarray, Controller | Pred
         raise DesignError(f"the observer A_bar - L C_bar is not Hurwitz (max Re of its poles = "
                           f"{np.max(poles.real):.4g}); choose other observer poles or L")
     if pred is not None:
-        ctrl, eigs = _dd.predictor_design(spec, design, eso, L, pred)
-        return design, eso, L, ctrl, poles, eigs, lmi
+        pctrl, eigs = _dd.predictor_design(spec, design, eso, L, pred)
+        return design, eso, L, pctrl, poles, eigs, lmi
     ctrl = controller(design, eso, L, Ts=spec.Ts, method=spec.method, u_min=spec.u_min,
                       u_max=spec.u_max)
     eigs = np.linalg.eigvals(sampled_closed_loop(ctrl))
@@ -496,6 +513,8 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
     spec, des, ctrl = res.spec, res.design, res.controller
     m = spec.model
     dd = ctrl.discrete
+    if dd is None:  # run_design builds sampled controllers only
+        raise RuntimeError("internal: the design's controller is not sampled")
     out: dict[str, Any] = {
         "dobsym_version": __version__,
         "source": spec.source,
@@ -540,6 +559,10 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
     return _jsonable(out)
 
 
+def _constant(e: np.ndarray) -> Callable[[float], np.ndarray]:
+    return lambda t: e
+
+
 def _plots(res: DesignResult, folder: Path) -> list[Path]:
     import matplotlib
 
@@ -557,7 +580,7 @@ def _plots(res: DesignResult, folder: Path) -> list[Path]:
     for j in range(q_shown):
         e = np.zeros(m.q)
         e[j] = 1.0
-        tr = record_trace(ctrl, N, disturbance=lambda t, e=e: e)
+        tr = record_trace(ctrl, N, disturbance=_constant(e))
         z = tr.x @ m.Cz.T
         for i in range(z.shape[1]):
             axes[0, j].plot(tr.t, z[:, i], label=f"z{i + 1}")
