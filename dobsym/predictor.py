@@ -374,7 +374,7 @@ class DOBP:
     Gamma_w: tuple[np.ndarray, ...]
     Psi: np.ndarray
     mu: float
-    _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore
+    _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore[assignment]
 
     @property
     def delay(self) -> float:
@@ -583,7 +583,7 @@ class LechappePredictor:
     model: DisturbedModel
     horizon: float
     Phi: np.ndarray
-    _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore
+    _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore[assignment]
 
     def x_p(self, x: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
         """The disturbance-free prediction x_p(t) of Table 5.1."""
@@ -633,7 +633,7 @@ class SanzPredictor:
     Phi: np.ndarray
     nodes: np.ndarray
     weights: np.ndarray
-    _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore
+    _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore[assignment]
 
     def w_bar(self, w_hat_r: ArrayLike) -> np.ndarray:
         """Taylor prediction w(t + Dt) ~ sum_i Dt^i/i! w_hat^{(i)}(t).
