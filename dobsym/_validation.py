@@ -10,7 +10,8 @@ from numpy.typing import ArrayLike
 
 from .errors import ModelError
 
-__all__ = ["as_matrix", "as_vector", "check_choice", "check_positive", "check_nonneg_int"]
+__all__ = ["as_matrix", "as_vector", "check_choice", "check_finite", "check_positive",
+           "check_nonneg_int"]
 
 
 def as_matrix(
@@ -110,6 +111,17 @@ def check_choice(name: str, value: object, choices: Iterable[str]) -> str:
         listed = ", ".join(repr(c) for c in choices)
         raise ValueError(f"{name} must be one of {listed}; got {value!r}")
     return value
+
+
+def check_finite(name: str, value: object, *, error: type[Exception] = ValueError) -> float:
+    """Return ``value`` as a finite float (any sign), or raise ``error`` naming it."""
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be a real number; got {value!r}") from exc
+    if not np.isfinite(v):
+        raise error(f"{name} must be finite; got {value!r}")
+    return v
 
 
 def check_positive(

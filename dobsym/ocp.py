@@ -27,7 +27,7 @@ import scipy.integrate
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._validation import as_vector, check_choice, check_positive
+from ._validation import as_vector, check_choice, check_finite, check_positive
 from .dobc import DOBC, dobc
 from .errors import ModelError, SolverError
 from .model import DisturbedModel
@@ -106,16 +106,6 @@ def _check_N(N: object) -> int:
     return int(N)
 
 
-def _check_t0(t0: object) -> float:
-    try:
-        v = float(t0)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"t0 must be a real number; got {t0!r}") from exc
-    if not np.isfinite(v):
-        raise ValueError(f"t0 must be finite; got {t0!r}")
-    return v
-
-
 def ocp_grid(
     T: float, N: int, *, t0: float = 0.0, grid: str = "uniform", grading: float = 2.0
 ) -> np.ndarray:
@@ -129,7 +119,7 @@ def ocp_grid(
         if p < 1.0:
             raise ValueError(f"grading must be >= 1 (1 is uniform); got {grading!r}")
         s = s**p
-    return _check_t0(t0) + T_ * s
+    return check_finite("t0", t0) + T_ * s
 
 
 def _collocation(opti: ca.Opti, model: DisturbedModel, gR: np.ndarray, sig: Signal,
@@ -311,7 +301,7 @@ def solve_preview_ocp(
     model = _check_model(model)
     T_ = check_positive("T", T)
     N_ = _check_N(N)
-    t0_ = _check_t0(t0)
+    t0_ = check_finite("t0", t0)
     check_choice("terminal", terminal, _TERMINALS)
     check_choice("method", method, _METHODS)
     check_choice("grid", grid, _GRIDS)
@@ -432,7 +422,7 @@ def backward_sweep(
     """
     model = _check_model(model)
     T_ = check_positive("T", T)
-    t0_ = _check_t0(t0)
+    t0_ = check_finite("t0", t0)
     check_choice("terminal", terminal, ("are", "zero"))
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive integer; got {steps!r}")
@@ -550,7 +540,7 @@ def closed_loop_cost(
     """
     model = _check_model(model)
     T_ = check_positive("T", T)
-    t0_ = _check_t0(t0)
+    t0_ = check_finite("t0", t0)
     check_choice("terminal", terminal, ("none", "are", "preview"))
     if not callable(law):
         raise TypeError(f"law must be a callable (t, x) -> u; got {type(law).__name__}")

@@ -32,7 +32,7 @@ import scipy.linalg
 import scipy.optimize
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, as_vector, check_nonneg_int, check_positive
+from ._validation import as_matrix, as_vector, check_finite, check_nonneg_int, check_positive
 from .model import DisturbedModel
 
 if TYPE_CHECKING:
@@ -75,16 +75,6 @@ def _check_horizon(horizon: object) -> float:
     if not np.isfinite(Dt) or Dt < 0:
         raise ValueError(f"horizon must be finite and >= 0 (Thm 5.2.1: Dt >= 0); got {horizon!r}")
     return Dt
-
-
-def _check_time(name: str, t: object) -> float:
-    try:
-        v = float(t)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a real number; got {t!r}") from exc
-    if not np.isfinite(v):
-        raise ValueError(f"{name} must be finite; got {t!r}")
-    return v
 
 
 def _chain_exponential(A: np.ndarray, B: np.ndarray, r: int, tau: float) -> np.ndarray:
@@ -150,7 +140,7 @@ class ControlHistory:
                       f"{t.size}", error=ValueError)
         if U.shape[1] == 0:
             raise ValueError(f"values must have at least one column (input); got {U.shape}")
-        e = _check_time("end", self.end)
+        e = check_finite("end", self.end)
         if e < t[-1]:
             raise ValueError(
                 f"end must not precede the last switching instant {t[-1]:g}; got end = {e:g}"
@@ -177,7 +167,7 @@ class ControlHistory:
         if vals.ndim == 1:
             vals = vals.reshape(-1, 1)
         k = vals.shape[0]
-        t0_ = _check_time("t0", t0)
+        t0_ = check_finite("t0", t0)
         return cls(t0_ + T * np.arange(k), vals, end=t0_ + T * k)
 
     def append(self, t: float, u: Any, *, end: float | None = None) -> ControlHistory:
@@ -185,9 +175,9 @@ class ControlHistory:
 
         ``end`` defaults to ``t``; a switch at exactly the last instant replaces its value.
         """
-        t_ = _check_time("t", t)
+        t_ = check_finite("t", t)
         u_ = as_vector("u", u, size=self.m, error=ValueError)
-        e = t_ if end is None else _check_time("end", end)
+        e = t_ if end is None else check_finite("end", end)
         if t_ < self.times[-1]:
             raise ValueError(
                 f"a new switch must not precede the last one at {self.times[-1]:g}; got t = {t_:g}"
@@ -201,7 +191,7 @@ class ControlHistory:
     def since(self, t: float) -> ControlHistory:
         """The record restricted to ``[t, end]`` (older pieces dropped): a sliding window for
         long simulations, where :meth:`append` on an ever-growing record would cost O(N)."""
-        t_ = _check_time("t", t)
+        t_ = check_finite("t", t)
         self._check_covers(t_, t_)
         k = max(int(np.searchsorted(self.times, t_, side="right")) - 1, 0)
         times = self.times[k:].copy()
@@ -210,7 +200,7 @@ class ControlHistory:
 
     def value(self, t: float) -> np.ndarray:
         """u(t) of the record (right-continuous ZOH)."""
-        t_ = _check_time("t", t)
+        t_ = check_finite("t", t)
         self._check_covers(t_, t_)
         k = int(np.searchsorted(self.times, t_, side="right")) - 1
         return self.values[max(k, 0)].copy()
@@ -230,8 +220,8 @@ class ControlHistory:
 
         Raises ValueError when the record does not cover ``[a, b]``.
         """
-        a_ = _check_time("a", a)
-        b_ = _check_time("b", b)
+        a_ = check_finite("a", a)
+        b_ = check_finite("b", b)
         if b_ < a_:
             raise ValueError(f"the interval [a, b] must have a <= b; got [{a_:g}, {b_:g}]")
         self._check_covers(a_, b_)
@@ -327,7 +317,7 @@ class _ControlIntegral:
         n, m = self.Bu.shape
         if history.m != m:
             raise ValueError(f"the control history has {history.m} inputs; the model has m = {m}")
-        t_ = _check_time("t", t)
+        t_ = check_finite("t", t)
         h, Dt = self.delay, self.horizon
         starts, stops, vals = history.segments(t_ - h, t_ + Dt - h)
         # times from the prediction instant, clipped to [0, Dt] against rounding
@@ -392,7 +382,7 @@ class DOBP:
         ``a`` and ``b`` are measured from the prediction instant (0 <= a <= b <= Dt); the
         thesis' Gamma_u(t~_k, t~_{k+1}) is ``Gamma_u(t~_k - t, t~_{k+1} - t)``. Exact (Van Loan).
         """
-        return np.array(self._ctrl.gamma_u(_check_time("a", a), _check_time("b", b)))
+        return np.array(self._ctrl.gamma_u(check_finite("a", a), check_finite("b", b)))
 
     def control_term(self, history: ControlHistory, t: float) -> np.ndarray:
         """The control integral of (5.2) as the sum (5.3) over the record's pieces on
@@ -595,7 +585,7 @@ class LechappePredictor:
     ) -> np.ndarray:
         """x_hat(t + Dt) from x(t), x_past = x(t - Dt) and the control record."""
         xv = as_vector("x", x, size=self.model.n, error=ValueError)
-        t_ = _check_time("t", t)
+        t_ = check_finite("t", t)
         return self.x_p(xv, history, t_) + xv - self.x_p(x_past, history, t_ - self.horizon)
 
 
