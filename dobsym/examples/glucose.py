@@ -313,8 +313,10 @@ def study_figure(study: GlucoseStudy, *, names: Sequence[str] | None = None) -> 
     for ax in axes:
         ax.grid(True, alpha=0.3)
     axes[1].legend(loc="best", fontsize="small")
+    gain = {"lmi": "L by the LMI of Lemma 3.4.1, disk 0.5",
+            "thesis": "the L printed in Sec. 3.6.1"}.get(study.observer, study.observer)
     fig.suptitle(f"Glucose control, thesis Sec. 3.6 (patient 1, ESO r = 2 FOH at 5 min, "
-                 f"{study.observer} L)")
+                 f"{gain})")
     return fig
 
 
