@@ -10,8 +10,8 @@ from numpy.typing import ArrayLike
 
 from .errors import ModelError
 
-__all__ = ["as_matrix", "as_vector", "check_choice", "check_finite", "check_positive",
-           "check_nonneg_int"]
+__all__ = ["as_estimates", "as_matrix", "as_vector", "check_choice", "check_finite",
+           "check_positive", "check_nonneg_int"]
 
 
 def as_matrix(
@@ -102,6 +102,22 @@ def as_vector(
     if not np.all(np.isfinite(arr)):
         raise error(f"{name} must be finite; got NaN or Inf entries")
     return arr.astype(float)
+
+
+def as_estimates(
+    x_hat: object, w_hat_r: object, *, n: int, q: int, r: int,
+    error: type[Exception] = ModelError,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validate the estimates (x_hat, w_hat_r) fed to (3.10) and (5.11).
+
+    ``w_hat_r`` stacks [w, w', ..., w^{(r)}] ((r+1) q entries) or is an (r+1, q) array whose
+    row i is the i-th derivative; it is returned stacked.
+    """
+    x = as_vector("x_hat", x_hat, size=n, error=error)
+    w_arr = np.asarray(w_hat_r, dtype=float)
+    if w_arr.ndim == 2 and w_arr.shape == (r + 1, q):
+        w_arr = w_arr.reshape(-1)
+    return x, as_vector("w_hat_r", w_arr, size=(r + 1) * q, error=error)
 
 
 def check_choice(name: str, value: object, choices: Iterable[str]) -> str:

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, as_vector, check_nonneg_int
+from ._validation import as_estimates, as_matrix, check_nonneg_int
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
 
@@ -154,12 +154,8 @@ class DOBC:
         ``w_hat_r`` stacks [w, w', ..., w^{(r)}] ((r+1) q entries), or is a (r+1, q) array
         whose row i is the i-th derivative. Returns an (m,) array.
         """
-        n, q = self.model.n, self.model.q
-        x = as_vector("x_hat", x_hat, size=n, error=ModelError)
-        w_arr = np.asarray(w_hat_r, dtype=float)
-        if w_arr.ndim == 2 and w_arr.shape == (self.r + 1, q):
-            w_arr = w_arr.reshape(-1)
-        w = as_vector("w_hat_r", w_arr, size=(self.r + 1) * q, error=ModelError)
+        x, w = as_estimates(x_hat, w_hat_r, n=self.model.n, q=self.model.q, r=self.r,
+                            error=ModelError)
         return self.Kx @ x + self.Kw_stacked @ w
 
     def function(self) -> ca.Function:

@@ -32,7 +32,14 @@ import scipy.linalg
 import scipy.optimize
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, as_vector, check_finite, check_nonneg_int, check_positive
+from ._validation import (
+    as_estimates,
+    as_matrix,
+    as_vector,
+    check_finite,
+    check_nonneg_int,
+    check_positive,
+)
 from .model import DisturbedModel
 
 if TYPE_CHECKING:
@@ -402,12 +409,8 @@ class DOBP:
         ``w_hat_r`` stacks [w, w', ..., w^{(r)}] ((r+1) q entries) or is an (r+1, q) array whose
         row i is the i-th derivative. ``history`` must cover [t - h, t + Dt - h].
         """
-        n, q = self.model.n, self.model.q
-        x = as_vector("x_hat", x_hat, size=n, error=ValueError)
-        w_arr = np.asarray(w_hat_r, dtype=float)
-        if w_arr.ndim == 2 and w_arr.shape == (self.r + 1, q):
-            w_arr = w_arr.reshape(-1)
-        w = as_vector("w_hat_r", w_arr, size=(self.r + 1) * q, error=ValueError)
+        x, w = as_estimates(x_hat, w_hat_r, n=self.model.n, q=self.model.q, r=self.r,
+                            error=ValueError)
         return self.Phi @ x + self.Gamma_w_stacked @ w + self.control_term(history, t)
 
     def predict_eso(self, eta_hat: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
