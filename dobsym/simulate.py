@@ -211,6 +211,23 @@ class SimulationResult:
         return fig
 
 
+def _coordinate_map(name: str, fun: object, case_fun: ca.Function | None, C: np.ndarray,
+                    xs: ca.SX, xop: np.ndarray, n: int) -> ca.SX:
+    """y (or z) in model coordinates as an SX expression of the plant state ``xs``.
+
+    A user map ``fun`` wins; else the case study's output function minus its value at the
+    operating point; else ``C (x - x_op)``, which needs the plant to have the model's n states.
+    """
+    if fun is not None:
+        return _as_sym_fun(name, fun, xs)
+    if case_fun is not None:
+        return ca.vec(case_fun(xs) - case_fun(ca.DM(xop)))
+    if xs.numel() != n:
+        raise ValueError(f"the plant has {xs.numel()} states but the model n = {n}: pass "
+                         f"{name}=")
+    return ca.mtimes(ca.DM(C), xs - ca.DM(xop))
+
+
 def _as_sym_fun(name: str, fun: object, x: ca.SX) -> ca.SX:
     try:
         out = fun(x)  # type: ignore[operator]
@@ -529,29 +546,13 @@ def simulate(
 
     # --- coordinate maps (symbolic) ---------------------------------------------------------
     xs = ca.SX.sym("x", nx)
-    if measure is None:
-        if case is not None:
-            y_expr = ca.vec(case.g(xs) - case.g(ca.DM(xop)))
-        else:
-            if nx != n:
-                raise ValueError(f"the plant has {nx} states but the model n = {n}: pass "
-                                 "measure=")
-            y_expr = ca.mtimes(ca.DM(model.Cy), xs - ca.DM(xop))
-    else:
-        y_expr = _as_sym_fun("measure", measure, xs)
+    y_expr = _coordinate_map("measure", measure, case.g if case is not None else None,
+                             model.Cy, xs, xop, n)
     if y_expr.numel() != p:
         raise ValueError(f"measure must return {p} values (p = {p} of the ESO); got "
                          f"{y_expr.numel()}")
-    if output is None:
-        if case is not None:
-            z_expr = ca.vec(case.h(xs) - case.h(ca.DM(xop)))
-        else:
-            if nx != n:
-                raise ValueError(f"the plant has {nx} states but the model n = {n}: pass "
-                                 "output=")
-            z_expr = ca.mtimes(ca.DM(model.Cz), xs - ca.DM(xop))
-    else:
-        z_expr = _as_sym_fun("output", output, xs)
+    z_expr = _coordinate_map("output", output, case.h if case is not None else None,
+                             model.Cz, xs, xop, n)
     nz = z_expr.numel()
     meas_f = ca.Function("measure", [xs], [y_expr], ["x"], ["y"])
     out_f = ca.Function("output", [xs], [z_expr], ["x"], ["z"])
