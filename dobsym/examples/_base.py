@@ -8,10 +8,12 @@ from types import MappingProxyType
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
+from ..dobc import DOBC
 from ..model import DisturbedModel, Linearization, linearize
 
-__all__ = ["CaseStudy", "freeze_params"]
+__all__ = ["CaseStudy", "comparison_gains", "freeze_params"]
 
 
 def freeze_params(params: Mapping[str, float]) -> Mapping[str, float]:
@@ -91,3 +93,22 @@ def build_case(
         linearization=lin,
         description=description,
     )
+
+
+def comparison_gains(
+    model: DisturbedModel, gamma: float, R: float, Theta: ArrayLike
+) -> tuple[DOBC, np.ndarray, np.ndarray]:
+    """The three laws compared in Secs. 3.5-3.6, all on one r = 2 ESO.
+
+    Returns the r = 2 DOBC of Thm 3.3.1 and the gains, on the r = 2 ESO state, of the rejection
+    design (3.24)/(3.29) (``[Kx, K~w, 0, 0]``) and of the r = 0 DOBC (``[Kx, K_w,0, 0, 0]``):
+    the r = 0 and rejection laws give zero gain to the ESO's derivative estimates.
+    """
+    from ..dobc import dobc, rejection_gain
+
+    d2 = dobc(model, gamma, R, r=2)
+    d0 = dobc(model, gamma, R, r=0)
+    pad = np.zeros((model.m, 2 * model.q))
+    K_rej = np.hstack([d2.Kx, rejection_gain(model, d2.Kx, Theta), pad])
+    K_r0 = np.hstack([d0.K, pad])
+    return d2, K_rej, K_r0

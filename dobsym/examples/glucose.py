@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from ._base import CaseStudy, build_case
+from ._base import CaseStudy, build_case, comparison_gains
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..controller import Controller
@@ -196,18 +196,13 @@ def controllers(case: CaseStudy | None = None, *, observer: str = "lmi",
     the r = 2 law without the limit.
     """
     from ..controller import controller
-    from ..dobc import dobc, rejection_gain
     from ..observer import ESO
 
     case = glucose() if case is None else case
     model = case.model
     eso = ESO(model, 2)
     L = observer_gain(eso, observer)
-    d2 = dobc(model, _GAMMA, _R, r=2)
-    d0 = dobc(model, _GAMMA, _R, r=0)
-    pad = np.zeros((model.m, 2 * model.q))
-    K_rej = np.hstack([d2.Kx, rejection_gain(model, d2.Kx, model.Cz), pad])
-    K_r0 = np.hstack([d0.K, pad])
+    d2, K_rej, K_r0 = comparison_gains(model, _GAMMA, _R, model.Cz)
     lim = -np.asarray(case.u_op)  # u_I >= 0
     return {
         "rejection": controller(K_rej, eso, L, u_min=lim, Ts=Ts, method="foh"),

@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from ._base import CaseStudy, build_case
+from ._base import CaseStudy, build_case, comparison_gains
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..controller import Controller
@@ -251,18 +251,13 @@ def controllers(case: CaseStudy | None = None, *, observer: str = "decoupled",
     The r = 0 and rejection laws ignore the ESO's derivative estimates (zero gain on them).
     """
     from ..controller import controller
-    from ..dobc import dobc, rejection_gain
     from ..observer import ESO
 
     case = maglev() if case is None else case
     model = case.model
     eso = ESO(model, 2)
     L = observer_gain(eso, observer)
-    d2 = dobc(model, _GAMMA, _R, r=2)
-    d0 = dobc(model, _GAMMA, _R, r=0)
-    pad = np.zeros((model.m, 2 * model.q))
-    K_rej = np.hstack([d2.Kx, rejection_gain(model, d2.Kx, [0, 0, 1]), pad])
-    K_r0 = np.hstack([d0.K, pad])
+    d2, K_rej, K_r0 = comparison_gains(model, _GAMMA, _R, [0, 0, 1])
     return {
         "rejection": controller(K_rej, eso, L, Ts=Ts),
         "dobc_r0": controller(K_r0, eso, L, Ts=Ts),
