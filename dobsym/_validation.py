@@ -1,17 +1,26 @@
-"""The one matrix-checking helper of dobsym (house style: name the matrix and both shapes)."""
+"""The validation helpers of dobsym: one per kind of check, each naming the argument.
+
+``as_matrix`` / ``as_vector`` (shapes, finiteness: :class:`ModelError`, naming the matrix and both
+shapes), ``check_finite`` / ``check_positive`` (real numbers), ``check_int`` /
+``check_nonneg_int`` (integers), ``check_choice`` (closed option sets: :class:`OptionError`
+listing the choices) and ``check_instance`` (argument kinds: :class:`ArgumentTypeError`).
+Every error is a :class:`~dobsym.DobsymError` (see :mod:`dobsym.errors`).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Literal, cast
+from typing import Any, Literal, TypeVar, cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import ModelError
+from .errors import ArgumentTypeError, ModelError, OptionError
+
+_T = TypeVar("_T")
 
 __all__ = ["as_estimates", "as_matrix", "as_vector", "check_choice", "check_finite",
-           "check_positive", "check_nonneg_int"]
+           "check_instance", "check_int", "check_positive", "check_nonneg_int"]
 
 
 def as_matrix(
@@ -87,11 +96,16 @@ def as_vector(
     name: str, value: object, *, size: int | None = None, error: type[Exception] = ModelError
 ) -> np.ndarray:
     """Return ``value`` as a finite real 1-D float array of length ``size``."""
-    arr = np.asarray(value, dtype=float) if not isinstance(value, np.ndarray) else value
     try:
-        arr = np.asarray(arr, dtype=float).reshape(-1) if np.ndim(arr) <= 1 else arr
+        arr = np.asarray(value)
+        if np.iscomplexobj(arr) and np.any(np.imag(arr) != 0):
+            raise error(f"{name} must be real; got complex entries")
+        arr = np.asarray(np.real(arr), dtype=float)
+        arr = arr.reshape(-1) if arr.ndim <= 1 else arr
     except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be a real vector ({exc})") from exc
+        if isinstance(exc, error):
+            raise
+        raise error(f"{name} must be a real vector of numbers; got {value!r:.60}") from None
     if arr.ndim == 2 and 1 in arr.shape:
         arr = arr.reshape(-1)
     shape = np.shape(cast(ArrayLike, value))
@@ -120,16 +134,54 @@ def as_estimates(
     return x, as_vector("w_hat_r", w_arr, size=(r + 1) * q, error=error)
 
 
-def check_choice(name: str, value: object, choices: Iterable[str]) -> str:
+def check_choice(name: str, value: object, choices: Iterable[str], *,
+                 error: type[Exception] = OptionError) -> str:
     """Exact membership check for a closed option set, listing the choices on failure."""
     choices = tuple(choices)
     if not isinstance(value, str) or value not in choices:
         listed = ", ".join(repr(c) for c in choices)
-        raise ValueError(f"{name} must be one of {listed}; got {value!r}")
+        raise error(f"{name} must be one of {listed}; got {value!r}")
     return value
 
 
-def check_finite(name: str, value: object, *, error: type[Exception] = ValueError) -> float:
+@overload
+def check_instance(name: str, value: object, kind: type[_T], *, what: str | None = None) -> _T:
+    ...
+
+
+@overload
+def check_instance(name: str, value: object, kind: tuple[type, ...], *,
+                   what: str | None = None) -> Any:
+    ...
+
+
+def check_instance(name: str, value: object, kind: type | tuple[type, ...], *,
+                   what: str | None = None) -> Any:
+    """Return ``value``, or raise :class:`ArgumentTypeError` unless it is a ``kind``.
+
+    ``what`` names the expected kind in the message (default: the class names).
+    """
+    if not isinstance(value, kind):
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        expected = what or " or ".join(k.__name__ for k in kinds)
+        article = "an" if expected[:1].lower() in "aeiou" else "a"
+        raise ArgumentTypeError(f"{name} must be {article} {expected}; got "
+                                f"{type(value).__name__}")
+    return value
+
+
+def check_int(name: str, value: object, *, minimum: int = 0,
+              error: type[Exception] = ModelError) -> int:
+    """Return ``value`` as an int >= ``minimum`` (bools and non-integral floats are refused)."""
+    if (isinstance(value, bool) or not isinstance(value, (int, np.integer))
+            or value < minimum):
+        what = {0: "a non-negative integer", 1: "a positive integer"}.get(
+            minimum, f"an integer >= {minimum}")
+        raise error(f"{name} must be {what}; got {value!r}")
+    return int(value)
+
+
+def check_finite(name: str, value: object, *, error: type[Exception] = ModelError) -> float:
     """Return ``value`` as a finite float (any sign), or raise ``error`` naming it."""
     try:
         v = float(value)  # type: ignore[arg-type]
@@ -141,7 +193,7 @@ def check_finite(name: str, value: object, *, error: type[Exception] = ValueErro
 
 
 def check_positive(
-    name: str, value: object, *, error: type[Exception] = ValueError, allow_zero: bool = False
+    name: str, value: object, *, error: type[Exception] = ModelError, allow_zero: bool = False
 ) -> float:
     """Return ``value`` as a float that is finite and > 0 (or >= 0 with ``allow_zero``)."""
     try:
@@ -154,13 +206,9 @@ def check_positive(
     return v
 
 
-def check_nonneg_int(name: str, value: object, *, error: type[Exception] = ValueError) -> int:
+def check_nonneg_int(name: str, value: object, *, error: type[Exception] = ModelError) -> int:
     """Return ``value`` as an int >= 0 (bools and non-integral floats are refused)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise error(f"{name} must be a non-negative integer; got {value!r}")
-    if value < 0:
-        raise error(f"{name} must be a non-negative integer; got {value!r}")
-    return int(value)
+    return check_int(name, value, minimum=0, error=error)
 
 
 def _lbl(label: str) -> str:

@@ -43,9 +43,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_vector, check_choice, check_nonneg_int
+from ._validation import as_vector, check_choice, check_instance, check_nonneg_int
 from .controller import Controller, PredictorController
-from .errors import DobsymError
+from .errors import ArgumentTypeError, DobsymError, ModelError
 
 if TYPE_CHECKING:
     from .observer import DiscreteObserver
@@ -189,24 +189,24 @@ class CVerification:
 
 def _check_name(name: object) -> str:
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,39}", name):
-        raise ValueError(
+        raise ModelError(
             f"name must be a C identifier of at most 40 characters (letters, digits, '_', not "
             f"starting with a digit); got {name!r}"
         )
     if name in _C_KEYWORDS or name.startswith("casadi"):
-        raise ValueError(f"name must not be a C keyword or start with 'casadi'; got {name!r}")
+        raise ModelError(f"name must not be a C keyword or start with 'casadi'; got {name!r}")
     return name
 
 
 AnyController = Controller | PredictorController
 
 
-def _check_controller(ctrl: object) -> AnyController:
-    if not isinstance(ctrl, (Controller, PredictorController)):
-        raise TypeError("controller must be a dobsym Controller or PredictorController; got "
-                        f"{type(ctrl).__name__}")
+def _check_controller(controller: object) -> AnyController:
+    ctrl: AnyController = check_instance("controller", controller,
+                                         (Controller, PredictorController),
+                                         what="dobsym Controller or PredictorController")
     if ctrl.step is None or ctrl.discrete is None:
-        raise ValueError(
+        raise ModelError(
             "generate_c needs a sampled controller: build it with dobsym.controller(..., Ts=...)"
         )
     return ctrl
@@ -216,7 +216,7 @@ def _sampled(ctrl: AnyController) -> tuple[ca.Function, DiscreteObserver, float]
     """``step``, ``discrete`` and ``Ts`` of a controller that passed :func:`_check_controller`."""
     step, d, Ts = ctrl.step, ctrl.discrete, ctrl.Ts
     if step is None or d is None or Ts is None:
-        raise ValueError(
+        raise ModelError(
             "generate_c needs a sampled controller: build it with dobsym.controller(..., Ts=...)"
         )
     return step, d, Ts
@@ -449,7 +449,7 @@ def record_trace(
     ctrl = _check_controller(controller)
     N = check_nonneg_int("steps", steps)
     if N == 0:
-        raise ValueError("steps must be at least 1; got 0")
+        raise ModelError("steps must be at least 1; got 0")
     model = ctrl.eso.model
     n, m, q, p, l = model.n, model.m, model.q, model.p, ctrl.state_size
     register = [np.zeros(m) for _ in range(ctrl.delay_samples
@@ -457,7 +457,7 @@ def record_trace(
     step, _, Ts = _sampled(ctrl)
     Ad, Bd = _zoh(model.A, np.hstack([model.Bu, model.Bw]), Ts)
     wfun = disturbance if disturbance is not None else _default_disturbance(N * Ts, q)
-    x = np.zeros(n) if x0 is None else as_vector("x0", x0, size=n, error=ValueError)
+    x = np.zeros(n) if x0 is None else as_vector("x0", x0, size=n)
     rng = np.random.default_rng(seed)
     out: dict[str, list[Any]] = {
         k: [] for k in ("t", "x", "w", "y", "u_prev", "eta", "u", "eta_next", "sat")
@@ -467,7 +467,7 @@ def record_trace(
     for k in range(N):
         t = k * Ts
         w = as_vector("disturbance(t)", np.atleast_1d(np.asarray(wfun(t), dtype=float)),
-                      size=q, error=ValueError)
+                      size=q)
         y = model.Cy @ x + (noise * rng.standard_normal(p) if noise else 0.0)
         eta_next, u = (np.asarray(v, dtype=float).reshape(-1) for v in step(eta, y, u_prev))
         if isinstance(ctrl, PredictorController):
@@ -651,18 +651,18 @@ def run_c(
     """
     Y = np.atleast_2d(np.asarray(y, dtype=float))
     if Y.shape[1] != package.ny:
-        raise ValueError(f"y must have {package.ny} columns (p = {package.ny}); got {Y.shape}")
+        raise ModelError(f"y must have {package.ny} columns (p = {package.ny}); got {Y.shape}")
     N = Y.shape[0]
     e0 = np.zeros(package.nx) if eta0 is None else as_vector(
-        "eta0", eta0, size=package.nx, error=ValueError)
+        "eta0", eta0, size=package.nx)
     u0 = np.zeros(package.nu) if u_prev0 is None else as_vector(
-        "u_prev0", u_prev0, size=package.nu, error=ValueError)
+        "u_prev0", u_prev0, size=package.nu)
     mode = "own"
     lines = Y
     if u_applied is not None:
         U = np.atleast_2d(np.asarray(u_applied, dtype=float))
         if U.shape != (N, package.nu):
-            raise ValueError(f"u_applied must have shape {(N, package.nu)}; got {U.shape}")
+            raise ModelError(f"u_applied must have shape {(N, package.nu)}; got {U.shape}")
         lines = np.hstack([Y, U])
         mode = "replay"
     harness = package.out_dir / "harness.c"
@@ -720,9 +720,9 @@ def verify_c(
     ctrl = _check_controller(controller)
     tr = trace if trace is not None else record_trace(ctrl, steps)
     if not isinstance(tr, ClosedLoopTrace):
-        raise TypeError(f"trace must be a ClosedLoopTrace; got {type(tr).__name__}")
+        raise ArgumentTypeError(f"trace must be a ClosedLoopTrace; got {type(tr).__name__}")
     if not np.all(np.isfinite(tr.y)):
-        raise ValueError("the trace must be finite (NaN/Inf samples are tested with run_c)")
+        raise ModelError("the trace must be finite (NaN/Inf samples are tested with run_c)")
     if shutil.which(cc) is None:
         raise CBuildError(f"the C compiler {cc!r} was not found on PATH")
     pkg = generate_c(ctrl, out_dir, name=name, precision=precision)

@@ -25,8 +25,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, as_vector, check_choice, check_positive
+from ._validation import as_matrix, as_vector, check_choice, check_instance, check_positive
 from .dobc import DOBC
+from .errors import ModelError
 from .observer import ESO, DiscreteObserver, _check_gain, discretize
 from .predictor import DOBP
 
@@ -44,12 +45,10 @@ def _clamp(u: ca.SX, lo: np.ndarray | None, hi: np.ndarray | None) -> ca.SX:
 def _limits(
     u_min: ArrayLike | None, u_max: ArrayLike | None, m: int
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    lo = None if u_min is None else as_vector("u_min", np.broadcast_to(u_min, (m,)), size=m,
-                                              error=ValueError)
-    hi = None if u_max is None else as_vector("u_max", np.broadcast_to(u_max, (m,)), size=m,
-                                              error=ValueError)
+    lo = None if u_min is None else as_vector("u_min", np.broadcast_to(u_min, (m,)), size=m)
+    hi = None if u_max is None else as_vector("u_max", np.broadcast_to(u_max, (m,)), size=m)
     if lo is not None and hi is not None and np.any(lo > hi):
-        raise ValueError(f"u_min must not exceed u_max; got u_min = {lo}, u_max = {hi}")
+        raise ModelError(f"u_min must not exceed u_max; got u_min = {lo}, u_max = {hi}")
     return lo, hi
 
 
@@ -150,12 +149,11 @@ def controller(
         Actuator limits in model coordinates. The law is clamped and the observer is fed the
         clamped (applied) input.
     """
-    if not isinstance(eso, ESO):
-        raise TypeError(f"eso must be an ESO; got {type(eso).__name__}")
+    check_instance("eso", eso, ESO)
     l, m, p = eso.l, eso.m, eso.p
     if isinstance(design, DOBC):
         if design.r != eso.r or design.model.n != eso.n or design.model.q != eso.q:
-            raise ValueError(
+            raise ModelError(
                 f"the DOBC (r = {design.r}, n = {design.model.n}, q = {design.model.q}) does "
                 f"not match the ESO (r = {eso.r}, n = {eso.n}, q = {eso.q})"
             )
@@ -163,7 +161,7 @@ def controller(
         dob = design
     else:
         K = as_matrix("K", design, rows=m, cols=l, rows_label=f"m = {m}",
-                      cols_label=f"l = {l}", vector="row", error=ValueError)
+                      cols_label=f"l = {l}", vector="row")
         dob = None
     L_ = _check_gain(eso, L)
     check_choice("method", method, ("zoh", "foh"))
@@ -293,20 +291,18 @@ class PredictorController:
         sample (needed by the FOH realisation; zero by default).
         """
         l, m, p, d = self.eso.l, self.eso.m, self.eso.p, self.delay_samples
-        e0 = np.zeros(l) if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l,
-                                                              error=ValueError)
+        e0 = np.zeros(l) if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l)
         if u_history is not None:
             if u_prev is not None:
-                raise ValueError("give either u_prev or u_history, not both")
+                raise ModelError("give either u_prev or u_history, not both")
             hist = as_matrix("u_history", np.asarray(u_history, dtype=float).reshape(-1, m)
                              if np.ndim(u_history) == 1 and m == 1 else u_history,
                              rows=d + 1, cols=m, rows_label=f"d + 1 = {d + 1}",
-                             cols_label=f"m = {m}", error=ValueError)
+                             cols_label=f"m = {m}")
         else:
-            u0 = np.zeros(m) if u_prev is None else as_vector("u_prev", u_prev, size=m,
-                                                              error=ValueError)
+            u0 = np.zeros(m) if u_prev is None else as_vector("u_prev", u_prev, size=m)
             hist = np.tile(u0, (d + 1, 1))
-        yv = np.zeros(p) if y0 is None else as_vector("y0", y0, size=p, error=ValueError)
+        yv = np.zeros(p) if y0 is None else as_vector("y0", y0, size=p)
         dd = self.discrete
         zeta = e0 - dd.Gamma_u @ hist[0] - dd.Gamma_2 @ yv
         return np.concatenate([zeta, hist[:d].reshape(-1)])
@@ -356,16 +352,14 @@ def predictor_controller(
         Dt or h not a whole number of samples ("inconsistent delay"), Dt > h, gains of the
         wrong shape, a DOBP that does not match the ESO, bad options.
     """
-    if not isinstance(predictor, DOBP):
-        raise TypeError(f"predictor must be a DOBP; got {type(predictor).__name__}")
-    if not isinstance(eso, ESO):
-        raise TypeError(f"eso must be an ESO; got {type(eso).__name__}")
+    check_instance("predictor", predictor, DOBP)
+    check_instance("eso", eso, ESO)
     pm = predictor.model
     em = eso.model
     if (predictor.r != eso.r or pm.n != em.n or pm.q != em.q or pm.m != em.m
             or not all(np.array_equal(getattr(pm, a), getattr(em, a))
                        for a in ("A", "Bu", "Bw"))):
-        raise ValueError(
+        raise ModelError(
             f"the DOBP (r = {predictor.r}, n = {pm.n}, q = {pm.q}) does not match the ESO "
             f"(r = {eso.r}, n = {em.n}, q = {em.q}): build both from the same model and r"
         )
@@ -375,14 +369,14 @@ def predictor_controller(
     T = check_positive("Ts", Ts)
     N, d = predictor._samples(T)  # the "inconsistent delay" check
     if N > d:
-        raise ValueError(
+        raise ModelError(
             f"the horizon Dt = {predictor.horizon:g} exceeds the input delay h = "
             f"{predictor.delay:g}: the prediction would need planned inputs beyond t "
             "(footnote 1 of Thm 5.2.1); use Dt <= h (Dt = h compensates the delay, 5.19)"
         )
-    K_ = as_matrix("K", K, rows=m, rows_label=f"m = {m}", vector="row", error=ValueError)
+    K_ = as_matrix("K", K, rows=m, rows_label=f"m = {m}", vector="row")
     if K_.shape[1] not in (n, l):
-        raise ValueError(
+        raise ModelError(
             f"K must have n = {n} columns (u = K x_hat(t + Dt), 5.19) or l = {l} columns "
             f"([Kx, Kw] on [x_hat; w_hat_r](t + Dt)); got shape {K_.shape}"
         )

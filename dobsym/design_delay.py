@@ -29,7 +29,7 @@ import numpy as np
 from .codegen import _zoh
 from .controller import PredictorController, predictor_controller
 from .dobc import DOBC
-from .errors import DesignError
+from .errors import DesignError, ModelError
 from .observer import ESO
 from .predictor import DOBP, dobp
 
@@ -43,7 +43,7 @@ def delay_samples(h: float, Ts: float) -> int:
     """d = h / Ts when h is a whole number of samples; ValueError otherwise."""
     d = int(round(h / Ts))
     if abs(d * Ts - h) > 1e-9 * max(Ts, h):
-        raise ValueError(f"the input delay h = {h:g} is not a whole number of sample times "
+        raise ModelError(f"the input delay h = {h:g} is not a whole number of sample times "
                          f"sampling.Ts = {Ts:g} ({h / Ts:.6g} samples); the sampled DOBP "
                          "(Sec. 5.3) needs h on the sample grid")
     return d

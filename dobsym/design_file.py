@@ -417,7 +417,7 @@ def sampled_closed_loop(ctrl: Controller) -> np.ndarray:
     model = ctrl.eso.model
     d = ctrl.discrete
     if d is None:
-        raise ValueError("sampled_closed_loop needs a sampled controller (built with Ts=...)")
+        raise ModelError("sampled_closed_loop needs a sampled controller (built with Ts=...)")
     Ad, Bd = _zoh(model.A, model.Bu, d.Ts)
     K, Phi, Gu, G2, Cy = ctrl.K, d.Phi, d.Gamma_u, d.Gamma_2, model.Cy
     Gy = d.Gamma_1 - d.Gamma_2

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._validation import as_estimates, as_matrix, check_nonneg_int
+from ._validation import as_estimates, as_matrix, check_instance, check_nonneg_int
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
 
@@ -206,7 +206,7 @@ class DOBC:
         """
         eps_f = float(eps)
         if not np.isfinite(eps_f) or eps_f < 0:
-            raise ValueError(f"eps must be finite and >= 0; got {eps!r}")
+            raise ModelError(f"eps must be finite and >= 0; got {eps!r}")
         lu = self._lu
         X = self.Kv.T.copy()  # (n, m); apply (-Acl^T)^{-T (r+1)} from the right via transposes
         # Kv (-Acl^T)^{-(r+1)} = ((-Acl)^{-(r+1)} Kv^T)^T
@@ -261,30 +261,29 @@ def dobc(
     >>> d.Kx.round(2)
     array([[  -60.58,   591.18, 40061.11]])
     """
-    if not isinstance(model, DisturbedModel):
-        raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
+    check_instance("model", model, DisturbedModel)
     try:
         g = float(gamma)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"gamma must be a positive real number; got {gamma!r}") from exc
+        raise ModelError(f"gamma must be a positive real number; got {gamma!r}") from exc
     if not np.isfinite(g) or g <= 0:
-        raise ValueError(f"gamma must be finite and > 0; got {gamma!r}")
+        raise ModelError(f"gamma must be finite and > 0; got {gamma!r}")
     r_ = check_nonneg_int("r", r)
     m = model.m
     if R is None:
         R_ = np.eye(m)
     else:
         if np.ndim(R) == 0 and m != 1:
-            raise ValueError(f"a scalar R needs m = 1; this model has m = {m} inputs")
-        R_ = as_matrix("R", R, rows=m, cols=m, rows_label=f"m = {m}", error=ValueError)
+            raise ModelError(f"a scalar R needs m = 1; this model has m = {m} inputs")
+        R_ = as_matrix("R", R, rows=m, cols=m, rows_label=f"m = {m}")
     if not np.allclose(R_, R_.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(R_).max())):
-        raise ValueError("R must be symmetric; got R - R^T != 0")
+        raise ModelError("R must be symmetric; got R - R^T != 0")
     R_ = 0.5 * (R_ + R_.T)
     try:
         np.linalg.cholesky(R_)
     except np.linalg.LinAlgError:
         lam_min = np.linalg.eigvalsh(R_)[0]
-        raise ValueError(
+        raise ModelError(
             f"R must be positive definite; its smallest eigenvalue is {lam_min:.3g}"
         ) from None
 
@@ -364,7 +363,7 @@ def dobc(
     if disturbance_bandwidth is not None:
         dbw = float(disturbance_bandwidth)
         if not np.isfinite(dbw) or dbw < 0:
-            raise ValueError(f"disturbance_bandwidth must be finite and >= 0; got {dbw!r}")
+            raise ModelError(f"disturbance_bandwidth must be finite and >= 0; got {dbw!r}")
         if dbw > bw:
             warnings.warn(
                 f"the declared disturbance bandwidth {dbw:.4g} rad/unit exceeds the DOBC's "
@@ -387,8 +386,7 @@ def rejection_gain(model: DisturbedModel, Kx: ArrayLike, Theta: ArrayLike) -> np
     -------
     ndarray (m, q)
     """
-    if not isinstance(model, DisturbedModel):
-        raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
+    check_instance("model", model, DisturbedModel)
     n, m = model.n, model.m
     Kx_ = as_matrix("Kx", Kx, rows=m, cols=n, rows_label=f"m = {m}", cols_label=f"n = {n}",
                     vector="row")

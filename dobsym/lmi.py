@@ -24,8 +24,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, check_positive
-from .errors import DesignError, SolverError
+from ._validation import as_matrix, check_instance, check_positive
+from .errors import ArgumentTypeError, DesignError, ModelError, SolverError
 from .observer import ESO
 
 __all__ = [
@@ -104,7 +104,7 @@ class Disk(LMIRegion):
     def __post_init__(self) -> None:
         c = complex(self.center)
         if c.imag != 0 or not math.isfinite(c.real):
-            raise ValueError(f"Disk center must be real and finite (a region symmetric about "
+            raise ModelError(f"Disk center must be real and finite (a region symmetric about "
                              f"the real axis); got {self.center!r}")
         object.__setattr__(self, "center", c.real)
         object.__setattr__(self, "radius", check_positive("Disk radius", self.radius))
@@ -130,7 +130,7 @@ class HalfPlane(LMIRegion):
     def __post_init__(self) -> None:
         a = float(self.alpha)
         if not math.isfinite(a):
-            raise ValueError(f"HalfPlane alpha must be finite; got {self.alpha!r}")
+            raise ModelError(f"HalfPlane alpha must be finite; got {self.alpha!r}")
         object.__setattr__(self, "alpha", a)
 
     @property
@@ -157,7 +157,7 @@ class Sector(LMIRegion):
     def __post_init__(self) -> None:
         t = float(self.theta)
         if not (0 < t <= math.pi / 2):
-            raise ValueError(f"Sector theta must satisfy 0 < theta <= pi/2; got {self.theta!r}")
+            raise ModelError(f"Sector theta must satisfy 0 < theta <= pi/2; got {self.theta!r}")
         object.__setattr__(self, "theta", t)
         object.__setattr__(self, "apex", float(self.apex))
 
@@ -206,12 +206,12 @@ class _General(LMIRegion):
     M_: np.ndarray
 
     def __init__(self, N: ArrayLike, M: ArrayLike) -> None:
-        N_ = as_matrix("N", N, error=ValueError)
+        N_ = as_matrix("N", N)
         d = N_.shape[0]
-        M_ = as_matrix("M", M, rows=d, cols=d, error=ValueError)
+        M_ = as_matrix("M", M, rows=d, cols=d)
         if N_.shape != (d, d) or not np.allclose(N_, N_.T, rtol=0, atol=1e-12 * max(
                 1.0, float(np.max(np.abs(N_))))):
-            raise ValueError(f"N must be a symmetric square matrix; got shape {N_.shape}")
+            raise ModelError(f"N must be a symmetric square matrix; got shape {N_.shape}")
         object.__setattr__(self, "N_", 0.5 * (N_ + N_.T))
         object.__setattr__(self, "M_", M_)
         lo, hi = self.real_interval()
@@ -544,15 +544,13 @@ def lmi_observer_gain(
     >>> bool(all(z in Disk(0, 40) for z in res.eigenvalues))
     True
     """
-    if not isinstance(eso, ESO):
-        raise TypeError(f"eso must be an ESO; got {type(eso).__name__}")
+    check_instance("eso", eso, ESO)
     if not isinstance(region, LMIRegion):
-        raise TypeError(f"region must be an LMIRegion (Disk, HalfPlane, Sector, ...); got "
+        raise ArgumentTypeError(f"region must be an LMIRegion (Disk, HalfPlane, Sector, ...); got "
                         f"{type(region).__name__}")
-    K_ = as_matrix("K", K, cols=eso.l, cols_label=f"l = {eso.l}", vector="row",
-                   error=ValueError)
+    K_ = as_matrix("K", K, cols=eso.l, cols_label=f"l = {eso.l}", vector="row")
     if not np.any(K_):
-        raise ValueError("K must be nonzero (with K = 0, alpha in (3.20b) is unbounded)")
+        raise ModelError("K must be nonzero (with K = 0, alpha in (3.20b) is unbounded)")
     lo, hi = region.real_interval()
     if delta is not None:
         d0 = check_positive("delta", delta)

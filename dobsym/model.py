@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from ._validation import as_matrix, as_vector
-from .errors import ModelError
+from .errors import ArgumentTypeError, ModelError
 
 __all__ = ["DisturbedModel", "Linearization", "linearize"]
 
@@ -141,7 +141,8 @@ class DisturbedModel:
         fields = {k: getattr(self, k) for k in ("A", "Bu", "Bw", "Cy", "Cz", "delay")}
         unknown = set(changes) - set(fields)
         if unknown:
-            raise TypeError(f"unknown DisturbedModel field(s): {', '.join(sorted(unknown))}")
+            raise ArgumentTypeError(
+                f"unknown DisturbedModel field(s): {', '.join(sorted(unknown))}")
         fields.update(changes)
         return DisturbedModel(**fields)
 

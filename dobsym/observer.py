@@ -19,8 +19,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import check_nonneg_int
-from .errors import DesignError
+from ._validation import check_instance, check_nonneg_int
+from .errors import DesignError, ModelError
 from .model import DisturbedModel
 
 __all__ = ["ESO", "DiscreteObserver", "discretize", "observer_matrix"]
@@ -72,8 +72,7 @@ class ESO:
     p: int
 
     def __init__(self, model: DisturbedModel, r: int) -> None:
-        if not isinstance(model, DisturbedModel):
-            raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
+        check_instance("model", model, DisturbedModel)
         r_ = check_nonneg_int("r", r)
         n, m, q, p = model.n, model.m, model.q, model.p
         nd = (r_ + 1) * q
@@ -256,7 +255,7 @@ def _check_gain(eso: ESO, L: ArrayLike) -> np.ndarray:
     from ._validation import as_matrix
 
     return as_matrix("L", L, rows=eso.l, cols=eso.p, rows_label=f"l = {eso.l}",
-                     cols_label=f"p = {eso.p}", error=ValueError)
+                     cols_label=f"p = {eso.p}")
 
 
 def observer_matrix(eso: ESO, L: ArrayLike) -> np.ndarray:
@@ -350,14 +349,14 @@ def _check_poles(name: str, poles: ArrayLike, count: int) -> np.ndarray:
     try:
         lam = np.asarray(poles, dtype=complex).reshape(-1)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a vector of complex numbers ({exc})") from exc
+        raise ModelError(f"{name} must be a vector of complex numbers ({exc})") from exc
     if np.ndim(poles) > 1 and np.asarray(poles).ndim > 1 and 1 not in np.shape(poles):
-        raise ValueError(f"{name} must be a vector; got shape {np.shape(poles)}")
+        raise ModelError(f"{name} must be a vector; got shape {np.shape(poles)}")
     if lam.size != count:
-        raise ValueError(f"{name} must have {count} entries (the observer order); got "
+        raise ModelError(f"{name} must have {count} entries (the observer order); got "
                          f"{lam.size}")
     if not np.all(np.isfinite(lam)):
-        raise ValueError(f"{name} must be finite; got {lam}")
+        raise ModelError(f"{name} must be finite; got {lam}")
     scale = np.maximum(1.0, np.abs(lam))
     lam = np.where(np.abs(lam.imag) <= _POLE_TOL * scale, lam.real + 0j, lam)
     upper = [k for k in range(lam.size) if lam[k].imag > 0]
@@ -365,17 +364,17 @@ def _check_poles(name: str, poles: ArrayLike, count: int) -> np.ndarray:
     out = [complex(z.real) for z in lam if z.imag == 0]
     for k in upper:
         if not lower:
-            raise ValueError(f"{name} must be closed under complex conjugation: "
+            raise ModelError(f"{name} must be closed under complex conjugation: "
                              f"{lam[k]:.6g} has no conjugate")
         d = [abs(lam[j] - np.conj(lam[k])) for j in lower]
         j = int(np.argmin(d))
         if d[j] > 1e-8 * scale[k]:
-            raise ValueError(f"{name} must be closed under complex conjugation: "
+            raise ModelError(f"{name} must be closed under complex conjugation: "
                              f"{lam[k]:.6g} has no conjugate")
         z = 0.5 * (lam[k] + np.conj(lam[lower.pop(j)]))
         out += [z, np.conj(z)]
     if lower:
-        raise ValueError(f"{name} must be closed under complex conjugation: "
+        raise ModelError(f"{name} must be closed under complex conjugation: "
                          f"{lam[lower[0]]:.6g} has no conjugate")
     return np.array(out, dtype=complex)
 
@@ -391,7 +390,7 @@ def _is_nested(poles: ArrayLike) -> bool:
 def _as_list(poles: ArrayLike, channels: int) -> list:
     groups = list(cast("Iterable[Any]", poles))  # _is_nested(poles): a list/tuple/2-D array
     if len(groups) != channels:
-        raise ValueError(f"poles given per channel must have {channels} groups (one per "
+        raise ModelError(f"poles given per channel must have {channels} groups (one per "
                          f"state channel); got {len(groups)}")
     return groups
 
@@ -467,7 +466,7 @@ def _place_decoupled(eso: ESO, groups: list[np.ndarray]) -> np.ndarray:
     M = np.zeros((eso.l, n))
     for i, (g, k) in enumerate(zip(groups, sizes, strict=True)):
         if g.size != k:
-            raise ValueError(f"channel {i} needs {k} poles; got {g.size}")
+            raise ModelError(f"channel {i} needs {k} poles; got {g.size}")
         c = np.real(np.poly(g))
         M[i, i] = -c[1]
         if i in chans:

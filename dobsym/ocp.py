@@ -27,9 +27,9 @@ import scipy.integrate
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._validation import as_vector, check_choice, check_finite, check_positive
+from ._validation import as_vector, check_choice, check_finite, check_instance, check_positive
 from .dobc import DOBC, dobc
-from .errors import ModelError, SolverError
+from .errors import ArgumentTypeError, ModelError, SolverError
 from .model import DisturbedModel
 from .preview import Disturbance, Signal, preview_control
 
@@ -95,14 +95,12 @@ class PreviewOCPSolution:
 
 
 def _check_model(model: object) -> DisturbedModel:
-    if not isinstance(model, DisturbedModel):
-        raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
-    return model
+    return check_instance("model", model, DisturbedModel)
 
 
 def _check_N(N: object) -> int:
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 2:
-        raise ValueError(f"N must be an integer >= 2; got {N!r}")
+        raise ModelError(f"N must be an integer >= 2; got {N!r}")
     return int(N)
 
 
@@ -117,7 +115,7 @@ def ocp_grid(
     if grid == "graded":
         p = check_positive("grading", grading)
         if p < 1.0:
-            raise ValueError(f"grading must be >= 1 (1 is uniform); got {grading!r}")
+            raise ModelError(f"grading must be >= 1 (1 is uniform); got {grading!r}")
         s = s**p
     return check_finite("t0", t0) + T_ * s
 
@@ -309,7 +307,7 @@ def solve_preview_ocp(
         isinstance(degree, bool) or not isinstance(degree, (int, np.integer))
         or not 1 <= degree <= 9
     ):
-        raise ValueError(f"degree must be an integer in 1..9; got {degree!r}")
+        raise ModelError(f"degree must be an integer in 1..9; got {degree!r}")
     x0v = as_vector("x0", x0, size=model.n, error=ModelError)
     design = dobc(model, gamma, R)
     gR = design.gamma * design.R
@@ -425,7 +423,7 @@ def backward_sweep(
     t0_ = check_finite("t0", t0)
     check_choice("terminal", terminal, ("are", "zero"))
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps must be a positive integer; got {steps!r}")
+        raise ModelError(f"steps must be a positive integer; got {steps!r}")
     design = dobc(model, gamma, R)
     sig = Signal(w, model.q)
     sig.check_covers(t0_, t0_ + T_)
@@ -543,9 +541,9 @@ def closed_loop_cost(
     t0_ = check_finite("t0", t0)
     check_choice("terminal", terminal, ("none", "are", "preview"))
     if not callable(law):
-        raise TypeError(f"law must be a callable (t, x) -> u; got {type(law).__name__}")
+        raise ArgumentTypeError(f"law must be a callable (t, x) -> u; got {type(law).__name__}")
     if isinstance(n_eval, bool) or not isinstance(n_eval, (int, np.integer)) or n_eval < 2:
-        raise ValueError(f"n_eval must be an integer >= 2; got {n_eval!r}")
+        raise ModelError(f"n_eval must be an integer >= 2; got {n_eval!r}")
     design: DOBC = dobc(model, gamma, R)
     gR = design.gamma * design.R
     Q = model.Cz.T @ model.Cz
@@ -557,7 +555,7 @@ def closed_loop_cost(
     def control(t: float, x: np.ndarray) -> np.ndarray:
         u = np.asarray(law(t, x), dtype=float).reshape(-1)
         if u.size != m or not np.all(np.isfinite(u)):
-            raise ValueError(
+            raise ModelError(
                 f"law(t, x) must return m = {m} finite values; got {u} at t = {t:g}"
             )
         return u

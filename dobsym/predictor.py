@@ -37,9 +37,11 @@ from ._validation import (
     as_matrix,
     as_vector,
     check_finite,
+    check_instance,
     check_nonneg_int,
     check_positive,
 )
+from .errors import ModelError
 from .model import DisturbedModel
 
 if TYPE_CHECKING:
@@ -69,18 +71,16 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 def _check_model(model: object) -> DisturbedModel:
-    if not isinstance(model, DisturbedModel):
-        raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
-    return model
+    return check_instance("model", model, DisturbedModel)
 
 
 def _check_horizon(horizon: object) -> float:
     try:
         Dt = float(horizon)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"horizon must be a real number >= 0; got {horizon!r}") from exc
+        raise ModelError(f"horizon must be a real number >= 0; got {horizon!r}") from exc
     if not np.isfinite(Dt) or Dt < 0:
-        raise ValueError(f"horizon must be finite and >= 0 (Thm 5.2.1: Dt >= 0); got {horizon!r}")
+        raise ModelError(f"horizon must be finite and >= 0 (Thm 5.2.1: Dt >= 0); got {horizon!r}")
     return Dt
 
 
@@ -135,21 +135,21 @@ class ControlHistory:
     end: float
 
     def __post_init__(self) -> None:
-        t = as_vector("times", self.times, error=ValueError)
+        t = as_vector("times", self.times)
         if t.size == 0:
-            raise ValueError("times must hold at least one switching instant; got none")
+            raise ModelError("times must hold at least one switching instant; got none")
         if np.any(np.diff(t) <= 0):
-            raise ValueError("times must be strictly increasing (Def. 5.1: t_k < t_{k+1})")
+            raise ModelError("times must be strictly increasing (Def. 5.1: t_k < t_{k+1})")
         vals = np.asarray(self.values, dtype=float)
         if vals.ndim == 1:
             vals = vals.reshape(-1, 1)
         U = as_matrix("values", vals, rows=t.size, rows_label=f"one per switching instant, "
-                      f"{t.size}", error=ValueError)
+                      f"{t.size}")
         if U.shape[1] == 0:
-            raise ValueError(f"values must have at least one column (input); got {U.shape}")
+            raise ModelError(f"values must have at least one column (input); got {U.shape}")
         e = check_finite("end", self.end)
         if e < t[-1]:
-            raise ValueError(
+            raise ModelError(
                 f"end must not precede the last switching instant {t[-1]:g}; got end = {e:g}"
             )
         object.__setattr__(self, "times", _frozen(t))
@@ -183,10 +183,10 @@ class ControlHistory:
         ``end`` defaults to ``t``; a switch at exactly the last instant replaces its value.
         """
         t_ = check_finite("t", t)
-        u_ = as_vector("u", u, size=self.m, error=ValueError)
+        u_ = as_vector("u", u, size=self.m)
         e = t_ if end is None else check_finite("end", end)
         if t_ < self.times[-1]:
-            raise ValueError(
+            raise ModelError(
                 f"a new switch must not precede the last one at {self.times[-1]:g}; got t = {t_:g}"
             )
         if t_ == self.times[-1]:
@@ -216,7 +216,7 @@ class ControlHistory:
         scale = max(1.0, abs(a), abs(b), abs(self.end), abs(self.start))
         tol = _TIME_RTOL * scale
         if a < self.start - tol or b > self.end + tol:
-            raise ValueError(
+            raise ModelError(
                 f"the control history covers [{self.start:g}, {self.end:g}] but the prediction "
                 f"needs u on [{a:g}, {b:g}] (Def. 5.1: [t - h, t + Dt - h]); record the past "
                 "inputs and, when Dt > h, the planned ones"
@@ -230,7 +230,7 @@ class ControlHistory:
         a_ = check_finite("a", a)
         b_ = check_finite("b", b)
         if b_ < a_:
-            raise ValueError(f"the interval [a, b] must have a <= b; got [{a_:g}, {b_:g}]")
+            raise ModelError(f"the interval [a, b] must have a <= b; got [{a_:g}, {b_:g}]")
         self._check_covers(a_, b_)
         t = self.times
         i0 = max(int(np.searchsorted(t, a_, side="right")) - 1, 0)
@@ -273,7 +273,7 @@ class _ControlIntegral:
         Dt = self.horizon
         tol = _TIME_RTOL * max(1.0, Dt)
         if not (-tol <= a <= b + tol and b <= Dt + tol):
-            raise ValueError(
+            raise ModelError(
                 f"Gamma_u(a, b) needs 0 <= a <= b <= Dt = {Dt:g} (times from the prediction "
                 f"instant); got a = {a:g}, b = {b:g}"
             )
@@ -319,11 +319,10 @@ class _ControlIntegral:
 
     def term(self, history: ControlHistory, t: float) -> np.ndarray:
         """int_t^{t+Dt} e^{A(t+Dt-s)} Bu u(s - h) ds (5.3), exactly, from the record."""
-        if not isinstance(history, ControlHistory):
-            raise TypeError(f"history must be a ControlHistory; got {type(history).__name__}")
+        check_instance("history", history, ControlHistory)
         n, m = self.Bu.shape
         if history.m != m:
-            raise ValueError(f"the control history has {history.m} inputs; the model has m = {m}")
+            raise ModelError(f"the control history has {history.m} inputs; the model has m = {m}")
         t_ = check_finite("t", t)
         h, Dt = self.delay, self.horizon
         starts, stops, vals = history.segments(t_ - h, t_ + Dt - h)
@@ -398,7 +397,7 @@ class DOBP:
 
     def xi(self, eta_hat: ArrayLike) -> np.ndarray:
         """xi = Psi(Dt) eta_hat, the ESO output (5.14b). Returns an (n,) array."""
-        e = as_vector("eta_hat", eta_hat, size=self.Psi.shape[1], error=ValueError)
+        e = as_vector("eta_hat", eta_hat, size=self.Psi.shape[1])
         return self.Psi @ e
 
     def predict(
@@ -409,8 +408,7 @@ class DOBP:
         ``w_hat_r`` stacks [w, w', ..., w^{(r)}] ((r+1) q entries) or is an (r+1, q) array whose
         row i is the i-th derivative. ``history`` must cover [t - h, t + Dt - h].
         """
-        x, w = as_estimates(x_hat, w_hat_r, n=self.model.n, q=self.model.q, r=self.r,
-                            error=ValueError)
+        x, w = as_estimates(x_hat, w_hat_r, n=self.model.n, q=self.model.q, r=self.r)
         return self.Phi @ x + self.Gamma_w_stacked @ w + self.control_term(history, t)
 
     def predict_eso(self, eta_hat: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
@@ -432,7 +430,7 @@ class DOBP:
         def whole(name: str, v: float) -> int:
             k = int(round(v / T))
             if abs(k * T - v) > 1e-9 * max(T, v):
-                raise ValueError(
+                raise ModelError(
                     f"inconsistent delay: {name} = {v:g} is not a whole number of samples "
                     f"Ts = {T:g} ({v / T:.6g} samples); the sampled predictor needs both Dt and "
                     "h on the sample grid"
@@ -553,8 +551,7 @@ def dobp_observer_gain(predictor: DOBP, region: LMIRegion, *, delta: float | Non
     from .lmi import lmi_observer_gain  # design-time dependency on cvxpy, imported lazily
     from .observer import ESO
 
-    if not isinstance(predictor, DOBP):
-        raise TypeError(f"predictor must be a DOBP; got {type(predictor).__name__}")
+    check_instance("predictor", predictor, DOBP)
     eso = ESO(predictor.model, predictor.r)
     return lmi_observer_gain(eso, predictor.Psi, region, delta=delta)
 
@@ -580,14 +577,14 @@ class LechappePredictor:
 
     def x_p(self, x: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
         """The disturbance-free prediction x_p(t) of Table 5.1."""
-        xv = as_vector("x", x, size=self.model.n, error=ValueError)
+        xv = as_vector("x", x, size=self.model.n)
         return self.Phi @ xv + self._ctrl.term(history, t)
 
     def predict(
         self, x: ArrayLike, x_past: ArrayLike, history: ControlHistory, t: float
     ) -> np.ndarray:
         """x_hat(t + Dt) from x(t), x_past = x(t - Dt) and the control record."""
-        xv = as_vector("x", x, size=self.model.n, error=ValueError)
+        xv = as_vector("x", x, size=self.model.n)
         t_ = check_finite("t", t)
         return self.x_p(xv, history, t_) + xv - self.x_p(x_past, history, t_ - self.horizon)
 
@@ -639,7 +636,7 @@ class SanzPredictor:
         single = W.ndim == 1
         W2 = np.atleast_2d(W)
         if W2.shape[1] != (r + 1) * q:
-            raise ValueError(
+            raise ModelError(
                 f"w_hat_r must have (r+1) q = {(r + 1) * q} entries per row; got shape {W.shape}"
             )
         c = np.array([Dt**i / math.factorial(i) for i in range(r + 1)])
@@ -654,13 +651,12 @@ class SanzPredictor:
         if W.ndim == 1 and q == 1:
             W = W.reshape(-1, 1)
         W = as_matrix("w_bar_window", W, rows=self.intervals + 1, cols=q,
-                      rows_label=f"intervals + 1 = {self.intervals + 1}", cols_label=f"q = {q}",
-                      error=ValueError)
+                      rows_label=f"intervals + 1 = {self.intervals + 1}", cols_label=f"q = {q}")
         return np.einsum("jnq,jq->n", self.weights, W)
 
     def x_p(self, x: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
         """The disturbance-free prediction x_p(t) of Table 5.1."""
-        xv = as_vector("x", x, size=self.model.n, error=ValueError)
+        xv = as_vector("x", x, size=self.model.n)
         return self.Phi @ xv + self._ctrl.term(history, t)
 
     def predict(
@@ -680,7 +676,7 @@ def sanz_predictor(
     r_ = check_nonneg_int("r", r)
     N = check_nonneg_int("intervals", intervals)
     if N < 1:
-        raise ValueError(f"intervals must be >= 1; got {intervals!r}")
+        raise ModelError(f"intervals must be >= 1; got {intervals!r}")
     ctrl = _ControlIntegral.build(model, Dt)
     nodes = np.linspace(-Dt, 0.0, N + 1)
     hs = Dt / N

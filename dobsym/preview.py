@@ -27,7 +27,7 @@ import scipy.integrate
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._validation import as_vector
+from ._validation import as_vector, check_instance
 from .dobc import DOBC
 from .errors import ModelError
 
@@ -195,8 +195,7 @@ class _Kernel:
 
 def default_horizon(design: DOBC, *, tol: float = _HORIZON_TOL) -> float:
     """Horizon H of (3.9) beyond which ``||e^{Acl^T H}||_2 <= tol`` (Sec. 3.2, footnote)."""
-    if not isinstance(design, DOBC):
-        raise TypeError(f"design must be a DOBC; got {type(design).__name__}")
+    check_instance("design", design, DOBC)
     F = design.Acl.T
     decay = float(np.min(-np.real(np.linalg.eigvals(F))))
     H = 10.0 / decay
@@ -299,9 +298,7 @@ def _v_samples(kernel: _Kernel, sig: Signal, t: float, H: float) -> tuple[np.nda
 
 
 def _check_design(design: object) -> DOBC:
-    if not isinstance(design, DOBC):
-        raise TypeError(f"design must be a DOBC (from dobsym.dobc); got {type(design).__name__}")
-    return design
+    return check_instance("design", design, DOBC, what="DOBC (from dobsym.dobc)")
 
 
 def _check_horizon(design: DOBC, horizon: float | None) -> float:
@@ -310,9 +307,9 @@ def _check_horizon(design: DOBC, horizon: float | None) -> float:
     try:
         H = float(horizon)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"horizon must be a positive real number; got {horizon!r}") from exc
+        raise ModelError(f"horizon must be a positive real number; got {horizon!r}") from exc
     if not np.isfinite(H) or H <= 0:
-        raise ValueError(f"horizon must be finite and > 0; got {horizon!r}")
+        raise ModelError(f"horizon must be finite and > 0; got {horizon!r}")
     return H
 
 
@@ -368,9 +365,9 @@ def preview_control(
     try:
         t_ = float(t)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"t must be a real number; got {t!r}") from exc
+        raise ModelError(f"t must be a real number; got {t!r}") from exc
     if not np.isfinite(t_):
-        raise ValueError(f"t must be finite; got {t!r}")
+        raise ModelError(f"t must be finite; got {t!r}")
     H = _check_horizon(design, horizon)
     sig = Signal(w, design.model.q)
     kernel = _Kernel(design)
@@ -468,9 +465,9 @@ class PreviewTrajectory:
 def _time_grid(t: ArrayLike, name: str = "t") -> np.ndarray:
     tg = np.asarray(t, dtype=float).reshape(-1)
     if tg.size < 2:
-        raise ValueError(f"{name} must have at least 2 instants; got {tg.size}")
+        raise ModelError(f"{name} must have at least 2 instants; got {tg.size}")
     if not (np.all(np.isfinite(tg)) and np.all(np.diff(tg) > 0)):
-        raise ValueError(f"{name} must be finite and strictly increasing")
+        raise ModelError(f"{name} must be finite and strictly increasing")
     return tg
 
 
@@ -570,7 +567,7 @@ class PreviewLaw:
         t = float(t)
         if t < tg[0] - 1e-12 * max(1.0, abs(tg[0])) or t > tg[-1] + 1e-12 * max(1.0,
                                                                                 abs(tg[-1])):
-            raise ValueError(f"t = {t:g} is outside the law's window [{tg[0]:g}, {tg[-1]:g}]")
+            raise ModelError(f"t = {t:g} is outside the law's window [{tg[0]:g}, {tg[-1]:g}]")
         k = int(np.clip(np.searchsorted(tg, t, side="right"), 1, tg.size - 1))
         h = float(tg[k] - t)
         if h <= 0.0:
@@ -609,11 +606,11 @@ def preview_law(
     """
     design = _check_design(design)
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps must be a positive integer; got {steps!r}")
+        raise ModelError(f"steps must be a positive integer; got {steps!r}")
     try:
         a, b = (float(v) for v in t_span)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"t_span must be a pair of times; got {t_span!r}") from exc
+        raise ModelError(f"t_span must be a pair of times; got {t_span!r}") from exc
     tg = _time_grid(np.linspace(a, b, int(steps) + 1), "t_span")
     H = _check_horizon(design, horizon)
     sig = Signal(w, design.model.q)

@@ -52,9 +52,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, as_vector, check_choice, check_positive
+from ._validation import as_matrix, as_vector, check_choice, check_instance, check_positive
 from .controller import Controller
-from .errors import SolverError
+from .errors import ArgumentTypeError, ModelError, SolverError
 
 __all__ = ["SimulationDiverged", "SimulationResult", "simulate"]
 
@@ -181,7 +181,7 @@ class SimulationResult:
             fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7), layout="constrained")
         else:
             if len(axes) != 3:
-                raise ValueError(f"axes must hold 3 Axes; got {len(axes)}")
+                raise ModelError(f"axes must hold 3 Axes; got {len(axes)}")
             fig = axes[0].figure
         tu = self.time_unit
         pre = f"{label}: " if label else ""
@@ -223,7 +223,7 @@ def _coordinate_map(name: str, fun: object, case_fun: ca.Function | None, C: np.
     if case_fun is not None:
         return ca.vec(case_fun(xs) - case_fun(ca.DM(xop)))
     if xs.numel() != n:
-        raise ValueError(f"the plant has {xs.numel()} states but the model n = {n}: pass "
+        raise ModelError(f"the plant has {xs.numel()} states but the model n = {n}: pass "
                          f"{name}=")
     return ca.mtimes(ca.DM(C), xs - ca.DM(xop))
 
@@ -232,7 +232,7 @@ def _as_sym_fun(name: str, fun: object, x: ca.SX) -> ca.SX:
     try:
         out = fun(x)  # type: ignore[operator]
     except Exception as exc:
-        raise TypeError(
+        raise ArgumentTypeError(
             f"{name} must be a casadi.Function or a callable on CasADi symbols; calling it on a "
             f"CasADi SX failed ({exc})"
         ) from exc
@@ -251,7 +251,7 @@ def _exogenous_expr(exogenous: object, t: ca.SX, nd: int) -> ca.SX:
         try:
             out = exogenous(t)
         except Exception as exc:
-            raise TypeError(
+            raise ArgumentTypeError(
                 "exogenous must be a casadi.Function or a callable of the time that accepts a "
                 f"CasADi symbol (use casadi functions such as ca.sin, ca.if_else); it failed "
                 f"on a symbol ({exc})"
@@ -260,12 +260,12 @@ def _exogenous_expr(exogenous: object, t: ca.SX, nd: int) -> ca.SX:
             out = next(iter(out.values()))
         expr = ca.vec(ca.SX(out) if not isinstance(out, ca.SX) else out)
         if expr.numel() == 1 and nd > 1:
-            raise ValueError(f"exogenous must return {nd} values (the plant's d); got 1")
+            raise ModelError(f"exogenous must return {nd} values (the plant's d); got 1")
         if expr.numel() != nd:
-            raise ValueError(f"exogenous must return {nd} values (the plant's d); got "
+            raise ModelError(f"exogenous must return {nd} values (the plant's d); got "
                              f"{expr.numel()}")
         return expr
-    val = as_vector("exogenous", exogenous, size=nd, error=ValueError)
+    val = as_vector("exogenous", exogenous, size=nd)
     return ca.SX(ca.DM(val))
 
 
@@ -276,24 +276,24 @@ def _resolve_bounds(bounds: object, nx: int, names: tuple[str, ...]) -> tuple[np
     if bounds is None:
         return lo, hi
     if not isinstance(bounds, Mapping):
-        raise TypeError("bounds must be a mapping {state index or name: (lower, upper)}")
+        raise ArgumentTypeError("bounds must be a mapping {state index or name: (lower, upper)}")
     for key, pair in bounds.items():
         if isinstance(key, str):
             if key not in names:
-                raise ValueError(f"bounds: unknown state {key!r}; the states are {names}")
+                raise ModelError(f"bounds: unknown state {key!r}; the states are {names}")
             i = names.index(key)
         elif isinstance(key, (int, np.integer)) and not isinstance(key, bool) and 0 <= key < nx:
             i = int(key)
         else:
-            raise ValueError(f"bounds: state index must be in 0..{nx - 1}; got {key!r}")
+            raise ModelError(f"bounds: state index must be in 0..{nx - 1}; got {key!r}")
         try:
             a, b = (float(v) for v in pair)
         except (TypeError, ValueError) as exc:
-            raise ValueError(
+            raise ModelError(
                 f"bounds[{key!r}] must be a pair (lower, upper); got {pair!r}"
             ) from exc
         if not a < b:
-            raise ValueError(f"bounds[{key!r}]: lower must be < upper; got ({a}, {b})")
+            raise ModelError(f"bounds[{key!r}]: lower must be < upper; got ({a}, {b})")
         lo[i], hi[i] = a, b
     return lo, hi
 
@@ -345,7 +345,7 @@ def _resolve_compiler(compile: bool | str) -> str | None:
         return (os.environ.get("CC") or "gcc").strip() if compile else None
     if isinstance(compile, str) and compile.strip():
         return compile.strip()
-    raise TypeError(f"compile must be True, False or a C compiler command (str); got "
+    raise ArgumentTypeError(f"compile must be True, False or a C compiler command (str); got "
                     f"{compile!r}")
 
 
@@ -482,25 +482,24 @@ def simulate(
     from .examples._base import CaseStudy
 
     t_start = time.perf_counter()
-    if not isinstance(controller, Controller):
-        raise TypeError(f"controller must be a dobsym Controller; got {type(controller).__name__}")
+    check_instance("controller", controller, Controller, what="dobsym Controller")
     eso = controller.eso
     model = eso.model
     n, m, p, l, q, r = eso.n, eso.m, eso.p, eso.l, eso.q, eso.r
     case = plant if isinstance(plant, CaseStudy) else None
     fplant = case.plant if case is not None else plant
     if not isinstance(fplant, ca.Function):
-        raise TypeError(f"plant must be a casadi.Function (x, u, d) -> xdot or a CaseStudy; got "
-                        f"{type(plant).__name__}")
+        raise ArgumentTypeError(f"plant must be a casadi.Function (x, u, d) -> xdot or a "
+                                f"CaseStudy; got {type(plant).__name__}")
     if fplant.n_in() not in (2, 3) or fplant.n_out() < 1:
-        raise ValueError(f"plant must have inputs (x, u[, d]) and output xdot; got "
+        raise ModelError(f"plant must have inputs (x, u[, d]) and output xdot; got "
                          f"{fplant.n_in()} inputs")
     nx = fplant.numel_in(0)
     if fplant.numel_in(1) != m:
-        raise ValueError(f"the plant's input u must have {m} entries (m = {m} of the "
+        raise ModelError(f"the plant's input u must have {m} entries (m = {m} of the "
                          f"controller); got {fplant.numel_in(1)}")
     if fplant.numel_out(0) != nx:
-        raise ValueError(f"the plant's output xdot must have {nx} entries (nx = {nx}); got "
+        raise ModelError(f"the plant's output xdot must have {nx} entries (nx = {nx}); got "
                          f"{fplant.numel_out(0)}")
     nd = fplant.numel_in(2) if fplant.n_in() == 3 else 0
     T_end = check_positive("t_final", t_final)
@@ -508,37 +507,37 @@ def simulate(
     rtol_ = check_positive("rtol", rtol)
     atol_ = check_positive("atol", atol)
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
+        raise ModelError(f"substeps must be a positive integer; got {substeps!r}")
     compiler = _resolve_compiler(compile)
     if compiler is not None and integrator != "rk":
-        raise ValueError("compile needs integrator='rk': CVODES cannot be generated as C "
+        raise ModelError("compile needs integrator='rk': CVODES cannot be generated as C "
                          "(use compile=False, or integrator='rk' with enough substeps)")
 
     def _vec(name: str, v: ArrayLike | None, size: int, default: np.ndarray) -> np.ndarray:
-        return default.copy() if v is None else as_vector(name, v, size=size, error=ValueError)
+        return default.copy() if v is None else as_vector(name, v, size=size)
 
     xop = _vec("x_op", x_op, nx, np.array(case.x_op) if case is not None else np.zeros(nx))
     uop = _vec("u_op", u_op, m, np.array(case.u_op) if case is not None else np.zeros(m))
     x_init = _vec("x0", x0, nx, xop)
     names = tuple(f"x[{i}]" for i in range(nx)) if state_names is None else tuple(state_names)
     if len(names) != nx:
-        raise ValueError(f"state_names must have {nx} entries; got {len(names)}")
+        raise ModelError(f"state_names must have {nx} entries; got {len(names)}")
     lo_b, hi_b = _resolve_bounds(bounds, nx, names)
     if np.any(x_init < lo_b) or np.any(x_init > hi_b):
         i = int(np.argmax((x_init < lo_b) | (x_init > hi_b)))
-        raise ValueError(f"x0: the state {names[i]} = {x_init[i]:.6g} is outside its bound "
+        raise ModelError(f"x0: the state {names[i]} = {x_init[i]:.6g} is outside its bound "
                          f"[{lo_b[i]:.6g}, {hi_b[i]:.6g}]")
     a_lo = None if actuator_min is None else as_vector(
-        "actuator_min", np.broadcast_to(actuator_min, (m,)), size=m, error=ValueError)
+        "actuator_min", np.broadcast_to(actuator_min, (m,)), size=m)
     a_hi = None if actuator_max is None else as_vector(
-        "actuator_max", np.broadcast_to(actuator_max, (m,)), size=m, error=ValueError)
+        "actuator_max", np.broadcast_to(actuator_max, (m,)), size=m)
     gamma_: float | None
     if gamma is None and controller.design is not None:
         gamma_ = float(controller.design.gamma)
     else:
         gamma_ = None if gamma is None else check_positive("gamma", gamma)
     if R is not None:
-        R_ = as_matrix("R", R, rows=m, cols=m, rows_label=f"m = {m}", error=ValueError)
+        R_ = as_matrix("R", R, rows=m, cols=m, rows_label=f"m = {m}")
     elif controller.design is not None:
         R_ = np.array(controller.design.R)
     else:
@@ -549,7 +548,7 @@ def simulate(
     y_expr = _coordinate_map("measure", measure, case.g if case is not None else None,
                              model.Cy, xs, xop, n)
     if y_expr.numel() != p:
-        raise ValueError(f"measure must return {p} values (p = {p} of the ESO); got "
+        raise ModelError(f"measure must return {p} values (p = {p} of the ESO); got "
                          f"{y_expr.numel()}")
     z_expr = _coordinate_map("output", output, case.h if case is not None else None,
                              model.Cz, xs, xop, n)
@@ -559,7 +558,7 @@ def simulate(
     ts = ca.SX.sym("t")
     d_f = ca.Function("exogenous", [ts], [_exogenous_expr(exogenous, ts, nd)], ["t"], ["d"])
     if nd and not np.all(np.isfinite(np.array(d_f(0.0)))):
-        raise ValueError("exogenous gives non-finite values at t = 0 (was it written with numpy "
+        raise ModelError("exogenous gives non-finite values at t = 0 (was it written with numpy "
                          "instead of casadi operations?)")
 
     def sat(u: _Sym) -> _Sym:
@@ -580,18 +579,18 @@ def simulate(
     nquad = nz + 2 * m + 1
     if controller.Ts is None:
         if model.delay > 0:
-            raise ValueError("an input delay with a continuous-time controller is not "
+            raise ModelError("an input delay with a continuous-time controller is not "
                              "supported; use a sampled controller (controller(..., Ts=...))")
         period = T_end / 1000 if dt is None else check_positive("dt", dt)
     else:
         period = controller.Ts
         if dt is not None:
-            raise ValueError("dt is the output grid of continuous controllers; a sampled "
+            raise ModelError("dt is the output grid of continuous controllers; a sampled "
                              "controller runs at its Ts")
     N = int(round(T_end / period))
     if N < 1 or abs(N * period - T_end) > 1e-9 * max(T_end, period):
         what = "Ts" if controller.Ts is not None else "dt"
-        raise ValueError(f"t_final = {T_end:.6g} must be a positive multiple of {what} = "
+        raise ModelError(f"t_final = {T_end:.6g} must be a positive multiple of {what} = "
                          f"{period:.6g}")
 
     # --- integrator over one segment, time scaled to [0, 1] ---------------------------------
@@ -689,9 +688,8 @@ def simulate(
     compiled = compiler is not None and why is None
 
     # --- initial carried state -------------------------------------------------------------------
-    e0 = None if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l, error=ValueError)
-    up0 = np.zeros(m) if u_prev is None else as_vector("u_prev", u_prev, size=m,
-                                                          error=ValueError)
+    e0 = None if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l)
+    up0 = np.zeros(m) if u_prev is None else as_vector("u_prev", u_prev, size=m)
     y0 = np.array(meas_f(ca.DM(x_init))).reshape(-1)
     eta0 = controller.initial_state(e0, u_prev=up0, y0=y0)
     if controller.Ts is None:

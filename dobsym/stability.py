@@ -47,8 +47,8 @@ import scipy.linalg
 import scipy.optimize
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, check_positive
-from .errors import DesignError, ModelError, SolverError
+from ._validation import as_matrix, check_instance, check_positive
+from .errors import ArgumentTypeError, DesignError, ModelError, SolverError
 from .model import DisturbedModel
 from .observer import ESO, observer_matrix
 
@@ -108,10 +108,8 @@ class ClosedLoop:
 def _check_loop_inputs(
     model: DisturbedModel, Kx: ArrayLike, Kw0: ArrayLike, eso: ESO, L: ArrayLike
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    if not isinstance(model, DisturbedModel):
-        raise TypeError(f"model must be a DisturbedModel; got {type(model).__name__}")
-    if not isinstance(eso, ESO):
-        raise TypeError(f"eso must be a dobsym.ESO; got {type(eso).__name__}")
+    check_instance("model", model, DisturbedModel)
+    check_instance("eso", eso, ESO, what="dobsym.ESO")
     if eso.r != 0:
         raise DesignError(
             f"Thm 4.2.1 is stated for the ESO with r = 0; got r = {eso.r}. For r > 0 the loop "
@@ -131,7 +129,7 @@ def _check_loop_inputs(
     Kw_ = as_matrix("Kw0", Kw0, rows=m, cols=q, rows_label=f"m = {m}", cols_label=f"q = {q}",
                     vector="row")
     F = observer_matrix(eso, L)
-    L_ = as_matrix("L", L, rows=eso.l, cols=eso.p, error=ValueError)
+    L_ = as_matrix("L", L, rows=eso.l, cols=eso.p)
     return Kx_, Kw_, F, L_
 
 
@@ -197,7 +195,7 @@ class CouplingBounds:
             v = check_positive(name, getattr(self, name), allow_zero=True)
             object.__setattr__(self, name, v)
         if self.beta_w == 0 and self.beta_dw * self.beta_wdot == 0:
-            raise ValueError(
+            raise ModelError(
                 "beta_w and beta_dw * beta_wdot are both 0: the disturbance is zero and Thm "
                 "4.2.1 reduces to Phi_c being Hurwitz"
             )
@@ -227,7 +225,7 @@ def lmi_matrix(
         If P is not (2n + q) x (2n + q).
     """
     if not isinstance(loop, ClosedLoop):
-        raise TypeError(f"loop must be a ClosedLoop (dobsym.closed_loop); got {type(loop)}")
+        raise ArgumentTypeError(f"loop must be a ClosedLoop (dobsym.closed_loop); got {type(loop)}")
     N, q = loop.size, loop.q
     P_ = as_matrix("P", P, rows=N, cols=N, rows_label=f"2n + q = {N}",
                    cols_label=f"2n + q = {N}")
@@ -347,8 +345,7 @@ def check_solution(
     ``gamma_1, gamma_2 >= 0``. (4.9) is certified if ``radius_x <= rho (1 - margin)``.
     """
     rho_ = check_positive("rho", rho)
-    if not isinstance(bounds, CouplingBounds):
-        raise TypeError(f"bounds must be a CouplingBounds; got {type(bounds).__name__}")
+    check_instance("bounds", bounds, CouplingBounds)
     Psi = lmi_matrix(loop, bounds, P, delta, tau, gamma_1, gamma_2)
     P_ = np.asarray(P, dtype=float)
     P_ = 0.5 * (P_ + P_.T)
@@ -508,7 +505,7 @@ def _delta_grid(loop: ClosedLoop, deltas: Sequence[float] | None) -> np.ndarray:
     if deltas is not None:
         d = np.asarray(deltas, dtype=float).reshape(-1)
         if d.size == 0 or not np.all(np.isfinite(d)) or np.any(d <= 0):
-            raise ValueError(f"deltas must be a non-empty sequence of finite values > 0; got "
+            raise ModelError(f"deltas must be a non-empty sequence of finite values > 0; got "
                              f"{deltas!r}")
         return np.sort(d)
     sup = _delta_sup(loop)
@@ -596,14 +593,13 @@ class StabilityCertificate:
 
 def _check_common(loop: object, bounds: object, rho: object, margin: object) -> tuple[float, float]:
     if not isinstance(loop, ClosedLoop):
-        raise TypeError(f"loop must be a ClosedLoop (dobsym.closed_loop); got "
+        raise ArgumentTypeError(f"loop must be a ClosedLoop (dobsym.closed_loop); got "
                         f"{type(loop).__name__}")
-    if not isinstance(bounds, CouplingBounds):
-        raise TypeError(f"bounds must be a dobsym.CouplingBounds; got {type(bounds).__name__}")
+    check_instance("bounds", bounds, CouplingBounds, what="dobsym.CouplingBounds")
     rho_ = check_positive("rho", rho)
     eps = check_positive("margin", margin)
     if eps >= 1e-2:
-        raise ValueError(f"margin must be in (0, 1e-2); got {margin!r}")
+        raise ModelError(f"margin must be in (0, 1e-2); got {margin!r}")
     return rho_, eps
 
 
@@ -762,9 +758,9 @@ def _check_bracket(bracket: object) -> tuple[float, float]:
     try:
         lo, hi = (float(v) for v in cast("Iterable[Any]", bracket))  # TypeError if not
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"bracket must be a pair (lo, hi) of numbers; got {bracket!r}") from exc
+        raise ModelError(f"bracket must be a pair (lo, hi) of numbers; got {bracket!r}") from exc
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ValueError(f"bracket must satisfy lo < hi (finite); got {bracket!r}")
+        raise ModelError(f"bracket must satisfy lo < hi (finite); got {bracket!r}")
     return lo, hi
 
 
@@ -795,7 +791,7 @@ def max_coupling(
     lo, hi = _check_bracket(bracket)
     tol_ = check_positive("tol", tol)
     if not callable(bounds_of):
-        raise TypeError("bounds_of must be a callable beta -> CouplingBounds")
+        raise ArgumentTypeError("bounds_of must be a callable beta -> CouplingBounds")
 
     def certified(beta: float) -> bool:
         b = bounds_of(beta)
@@ -803,10 +799,10 @@ def max_coupling(
                                 margin=margin).certified
 
     if not certified(lo):
-        raise ValueError(f"the bracket does not contain the transition: beta = {lo:g} (lower "
+        raise ModelError(f"the bracket does not contain the transition: beta = {lo:g} (lower "
                          "end) is not certified; lower it")
     if certified(hi):
-        raise ValueError(f"the bracket does not contain the transition: beta = {hi:g} (upper "
+        raise ModelError(f"the bracket does not contain the transition: beta = {hi:g} (upper "
                          "end) is still certified; raise it")
     while hi - lo > tol_:
         mid = 0.5 * (lo + hi)
@@ -859,7 +855,7 @@ def instability_threshold(
                    cols_label=f"n = {n}")
     lo, hi = _check_bracket(bracket)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
-        raise ValueError(f"samples must be an integer >= 2; got {samples!r}")
+        raise ModelError(f"samples must be an integer >= 2; got {samples!r}")
 
     def abscissa(beta: float) -> float:
         M = _assembled_loop(model, Kx_, Kw_, eso, F, L_, model.A + beta * dA)
@@ -867,12 +863,12 @@ def instability_threshold(
 
     betas = np.linspace(lo, hi, samples)
     if abscissa(lo) >= 0:
-        raise ValueError(f"the bracket does not contain the transition: the loop is already "
+        raise ModelError(f"the bracket does not contain the transition: the loop is already "
                          f"unstable at beta = {lo:g} (max Re eig = {abscissa(lo):.4g})")
     prev = lo
     for b in betas[1:]:
         if abscissa(float(b)) >= 0:
             return float(scipy.optimize.brentq(abscissa, prev, float(b), xtol=1e-12))
         prev = float(b)
-    raise ValueError(f"the bracket does not contain the transition: the loop is stable on the "
+    raise ModelError(f"the bracket does not contain the transition: the loop is stable on the "
                      f"whole bracket [{lo:g}, {hi:g}]")

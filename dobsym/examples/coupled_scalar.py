@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..errors import ModelError
 from ._base import CaseStudy, build_case
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -60,7 +61,7 @@ def coupled_scalar(beta: float = 2.0) -> CaseStudy:
     """
     b = float(beta)
     if not np.isfinite(b):
-        raise ValueError(f"beta must be finite; got {beta!r}")
+        raise ModelError(f"beta must be finite; got {beta!r}")
     x = ca.SX.sym("x", 1)
     u = ca.SX.sym("u", 1)
     w = ca.SX.sym("w", 1)
@@ -139,10 +140,10 @@ def simulate_coupled(
     b = float(beta)
     xi0_ = np.asarray(xi0, dtype=float).reshape(-1)
     if xi0_.shape != (3,):
-        raise ValueError(f"xi0 must have 3 entries [x, e_x, e_w]; got shape {np.shape(xi0)}")
+        raise ModelError(f"xi0 must have 3 entries [x, e_x, e_w]; got shape {np.shape(xi0)}")
     t_ = np.asarray(t, dtype=float).reshape(-1)
     if t_.size < 2 or np.any(np.diff(t_) <= 0):
-        raise ValueError("t must be an increasing array of at least 2 instants")
+        raise ModelError("t must be an increasing array of at least 2 instants")
     L1, L2, Kx = 41.0, 400.0, -2.0
     x0 = xi0_[0]
     z0 = [x0, x0 - xi0_[1], b * x0 + np.sin(t_[0]) - xi0_[2]]

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
+from ..errors import ModelError
 from ._base import CaseStudy, build_case
 
 __all__ = [
@@ -46,7 +47,7 @@ def delayed_oscillator(delay: float = 0.5, Omega: float = 0.5) -> CaseStudy:
     """
     h = float(delay)
     if not np.isfinite(h) or h < 0:
-        raise ValueError(f"delay must be finite and >= 0; got {delay!r}")
+        raise ModelError(f"delay must be finite and >= 0; got {delay!r}")
     A = ca.DM([[0, 1], [-9, 3]])
     B = ca.DM([[0], [1]])
     x = ca.SX.sym("x", 2)
@@ -189,19 +190,19 @@ def predictor_study(
     T_end = check_positive("T", T)
     sub = check_nonneg_int("substeps", substeps)
     if sub < 1:
-        raise ValueError(f"substeps must be >= 1; got {substeps!r}")
+        raise ModelError(f"substeps must be >= 1; got {substeps!r}")
     case = delayed_oscillator(delay=Dt, Omega=Om)
     model, prm = case.model, case.params
     Ts, r, amp = prm["Ts"], int(prm["r"]), prm["amplitude"]
     Kfsa = np.array([[prm["K_fsa_1"], prm["K_fsa_2"]]])
     d = int(round(Dt / Ts))
     if abs(d * Ts - Dt) > 1e-9:
-        raise ValueError(f"the study needs Dt = h on the ZOH grid Ts = {Ts:g}; got {Dt:g}")
+        raise ModelError(f"the study needs Dt = h on the ZOH grid Ts = {Ts:g}; got {Dt:g}")
     delta = Ts / sub
     ns = int(round(Dt / delta))  # grid steps per horizon
     step = (Dt / intervals) / delta  # grid steps per trapezoid interval
     if abs(step - round(step)) > 1e-9 or round(step) < 1:
-        raise ValueError(
+        raise ModelError(
             f"the trapezoid step Dt / intervals = {Dt / intervals:g} must be a whole number of "
             f"grid steps Ts / substeps = {delta:g}"
         )

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
+from ..errors import ArgumentTypeError, ModelError
 from ._base import CaseStudy, build_case, comparison_gains
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -128,7 +129,7 @@ def glucose(**overrides: float) -> CaseStudy:
     p = dict(GLUCOSE_PARAMS)
     unknown = set(overrides) - set(p)
     if unknown:
-        raise TypeError(f"unknown glucose parameter(s): {', '.join(sorted(unknown))}")
+        raise ArgumentTypeError(f"unknown glucose parameter(s): {', '.join(sorted(unknown))}")
     p.update({k: float(v) for k, v in overrides.items()})
     x = ca.SX.sym("v", 4)
     u = ca.SX.sym("u", 1)
@@ -177,7 +178,7 @@ def observer_gain(eso: ESO, observer: str = "lmi") -> np.ndarray:
 
     check_choice("observer", observer, OBSERVERS)
     if eso.l != 7 or eso.p != 1:
-        raise ValueError(f"the glucose gains are for the r = 2 ESO (l = 7, p = 1); got {eso!r}")
+        raise ModelError(f"the glucose gains are for the r = 2 ESO (l = 7, p = 1); got {eso!r}")
     if observer == "thesis":
         return np.array(THESIS_OBSERVER_GAIN)
     from ..dobc import dobc
@@ -256,7 +257,7 @@ def run_study(*, observer: str = "lmi", case: CaseStudy | None = None,
     ctrls = controllers(case, observer=observer)
     unknown = set(names) - set(ctrls)
     if unknown:
-        raise ValueError(f"unknown controller(s) {sorted(unknown)}; choose from {CONTROLLERS}")
+        raise ModelError(f"unknown controller(s) {sorted(unknown)}; choose from {CONTROLLERS}")
     p = case.params
 
     def d(t: Any) -> Any:

@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
+from ..errors import ArgumentTypeError, ModelError
 from ._base import CaseStudy, build_case, comparison_gains
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -108,7 +109,7 @@ def maglev(**overrides: float) -> CaseStudy:
     p = dict(MAGLEV_PARAMS)
     unknown = set(overrides) - set(p)
     if unknown:
-        raise TypeError(f"unknown MAGLEV parameter(s): {', '.join(sorted(unknown))}")
+        raise ArgumentTypeError(f"unknown MAGLEV parameter(s): {', '.join(sorted(unknown))}")
     p.update({k: float(v) for k, v in overrides.items()})
     p["V_c0"] = p["R_c"] * p["I_0"]
     x = ca.SX.sym("x", 3)
@@ -175,7 +176,7 @@ def rail_slope_velocity(t: Any, *, start: float = 0.5, v_max: float = 0.75,
     tj = a_max / j_max
     ta = v_max / a_max - tj
     if ta < 0:
-        raise ValueError("v_max is too small for a_max/j_max: the ramp never reaches a_max")
+        raise ModelError("v_max is too small for a_max/j_max: the ramp never reaches a_max")
     tau = t - start
     v1 = 0.5 * j_max * tau**2
     v2 = 0.5 * j_max * tj**2 + a_max * (tau - tj)
@@ -235,7 +236,7 @@ def observer_gain(eso: ESO, observer: str = "decoupled") -> np.ndarray:
 
     check_choice("observer", observer, OBSERVERS)
     if eso.l != 12 or eso.p != 3:
-        raise ValueError(f"the MAGLEV gains are for the r = 2 ESO (l = 12, p = 3); got {eso!r}")
+        raise ModelError(f"the MAGLEV gains are for the r = 2 ESO (l = 12, p = 3); got {eso!r}")
     if observer == "thesis":
         return np.array(THESIS_OBSERVER_GAIN)
     poles = np.linalg.eigvals(eso.A - THESIS_OBSERVER_GAIN @ eso.C)
@@ -315,7 +316,7 @@ def run_study(scenario: str, *, observer: str = "decoupled", Ts: float = MAGLEV_
     ctrls = controllers(case, observer=observer, Ts=Ts)
     unknown = set(names) - set(ctrls)
     if unknown:
-        raise ValueError(f"unknown controller(s) {sorted(unknown)}; choose from {CONTROLLERS}")
+        raise ModelError(f"unknown controller(s) {sorted(unknown)}; choose from {CONTROLLERS}")
     results: dict[str, SimulationResult] = {}
     diverged: dict[str, str] = {}
     table: dict[str, Mapping[str, float]] = {}
