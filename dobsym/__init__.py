@@ -6,9 +6,10 @@ Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order E
 """
 
 from . import examples, lmi
+from ._controller import Controller, PredictorController, controller, predictor_controller
+from ._dobc import DOBC, dobc, rejection_gain
+from ._simulate import SimulationDiverged, SimulationResult, simulate
 from .codegen import CBuildError, CPackage, CVerification, generate_c, verify_c
-from .controller import Controller, PredictorController, controller, predictor_controller
-from .dobc import DOBC, dobc, rejection_gain
 from .errors import DesignError, DobsymError, ModelError, SolverError
 from .lmi import ObserverLMI, lmi_observer_gain
 from .model import DisturbedModel, Linearization, linearize
@@ -39,7 +40,6 @@ from .preview import (
     preview_control_trajectory,
     preview_law,
 )
-from .simulate import SimulationDiverged, SimulationResult, simulate
 from .stability import (
     ClosedLoop,
     CouplingBounds,

@@ -43,8 +43,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._controller import Controller, PredictorController
 from ._validation import as_vector, check_choice, check_instance, check_nonneg_int
-from .controller import Controller, PredictorController
 from .errors import ArgumentTypeError, DobsymError, ModelError
 
 if TYPE_CHECKING:
@@ -109,7 +109,7 @@ class CPackage:
         Name of the CasADi Function the C was generated from (``controller.step.name()``).
     nx, ny, nu : int
         Sizes of the carried state eta (``controller.state_size``: l, or l + d m with the input
-        buffer of a :class:`~dobsym.controller.PredictorController`), of y (p) and of u (m).
+        buffer of a :class:`~dobsym.PredictorController`), of y (p) and of u (m).
     work_reals : int
         Size of the real work array of the step (``sz_w``), on the stack.
     n_instructions : int
@@ -440,7 +440,7 @@ def record_trace(
     """Run the sampled controller in closed loop with its linear design model (2.8).
 
     The plant ``x' = A x + Bu u + Bw w`` is discretized exactly with u and w held over each
-    period; for a :class:`~dobsym.controller.PredictorController` the plant sees the input
+    period; for a :class:`~dobsym.PredictorController` the plant sees the input
     delayed by h = d Ts (5.1), ``u(t) = u_{k-d}`` on [t_k, t_{k+1}) (zero before t = 0);
     ``y_k = Cy x_k`` (plus white noise of standard deviation ``noise``); the controller
     ``step`` closes the loop, fed the input it applied. The default disturbance is a smooth step

@@ -26,9 +26,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ._controller import PredictorController, predictor_controller
+from ._dobc import DOBC
 from .codegen import _zoh
-from .controller import PredictorController, predictor_controller
-from .dobc import DOBC
 from .errors import DesignError, ModelError
 from .observer import ESO
 from .predictor import DOBP, dobp

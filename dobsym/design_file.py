@@ -74,6 +74,8 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 from . import design_delay as _dd
+from ._controller import Controller, PredictorController, controller
+from ._dobc import DOBC, dobc
 from ._validation import as_matrix
 from .codegen import (
     CPackage,
@@ -84,8 +86,6 @@ from .codegen import (
     record_trace,
     verify_c,
 )
-from .controller import Controller, PredictorController, controller
-from .dobc import DOBC, dobc
 from .errors import DesignError, ModelError, SolverError
 from .model import DisturbedModel
 from .observer import ESO
@@ -154,7 +154,7 @@ class DesignResult:
     ``sampled_eigs`` are the eigenvalues of the sampled closed loop of the design model with
     the controller (:func:`sampled_closed_loop`, limits inactive; for a delayed model
     :func:`dobsym.design_delay.predictor_closed_loop`); ``spectral_radius`` their largest
-    modulus (< 1: stable). ``controller`` is a :class:`~dobsym.controller.PredictorController`
+    modulus (< 1: stable). ``controller`` is a :class:`~dobsym.PredictorController`
     for a delayed model.
     """
 

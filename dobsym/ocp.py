@@ -27,8 +27,8 @@ import scipy.integrate
 import scipy.linalg
 from numpy.typing import ArrayLike
 
+from ._dobc import DOBC, dobc
 from ._validation import as_vector, check_choice, check_finite, check_instance, check_positive
-from .dobc import DOBC, dobc
 from .errors import ArgumentTypeError, ModelError, SolverError
 from .model import DisturbedModel
 from .preview import Disturbance, Signal, preview_control

@@ -27,8 +27,8 @@ import scipy.integrate
 import scipy.linalg
 from numpy.typing import ArrayLike
 
+from ._dobc import DOBC
 from ._validation import as_vector, check_instance
-from .dobc import DOBC
 from .errors import ModelError
 
 __all__ = [

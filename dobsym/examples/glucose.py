@@ -39,9 +39,9 @@ from ..errors import ArgumentTypeError, ModelError
 from ._base import CaseStudy, build_case, comparison_gains
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..controller import Controller
+    from .._controller import Controller
+    from .._simulate import SimulationResult
     from ..observer import ESO
-    from ..simulate import SimulationResult
 
 __all__ = [
     "glucose",
@@ -181,7 +181,7 @@ def observer_gain(eso: ESO, observer: str = "lmi") -> np.ndarray:
         raise ModelError(f"the glucose gains are for the r = 2 ESO (l = 7, p = 1); got {eso!r}")
     if observer == "thesis":
         return np.array(THESIS_OBSERVER_GAIN)
-    from ..dobc import dobc
+    from .._dobc import dobc
     from ..lmi import Disk, lmi_observer_gain
 
     K = dobc(eso.model, _GAMMA, _R, r=2).K
@@ -196,7 +196,7 @@ def controllers(case: CaseStudy | None = None, *, observer: str = "lmi",
     (Thm 3.3.1, gamma = 1e-4, R = 1), all limited to u_I >= 0; ``"dobc_r2_unconstrained"``:
     the r = 2 law without the limit.
     """
-    from ..controller import controller
+    from .._controller import controller
     from ..observer import ESO
 
     case = glucose() if case is None else case
@@ -251,7 +251,7 @@ def run_study(*, observer: str = "lmi", case: CaseStudy | None = None,
               rtol: float = 1e-8, atol: float = 1e-10, substeps: int = 10,
               names: tuple[str, ...] = CONTROLLERS) -> GlucoseStudy:
     """Simulate the day of Sec. 3.6 (nonlinear model (3.26) from steady state, meals (3.27))."""
-    from ..simulate import simulate
+    from .._simulate import simulate
 
     case = glucose() if case is None else case
     ctrls = controllers(case, observer=observer)

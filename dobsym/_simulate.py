@@ -52,8 +52,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._controller import Controller
 from ._validation import as_matrix, as_vector, check_choice, check_instance, check_positive
-from .controller import Controller
 from .errors import ArgumentTypeError, ModelError, SolverError
 
 __all__ = ["SimulationDiverged", "SimulationResult", "simulate"]

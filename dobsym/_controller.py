@@ -25,8 +25,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._dobc import DOBC
 from ._validation import as_matrix, as_vector, check_choice, check_instance, check_positive
-from .dobc import DOBC
 from .errors import ModelError
 from .observer import ESO, DiscreteObserver, _check_gain, discretize
 from .predictor import DOBP
