@@ -10,8 +10,8 @@ import statistics
 import time
 
 import dobsym
-from dobsym import stability as stab
 from dobsym.examples.coupled_scalar import coupling_bounds, stability_loop
+from dobsym.stability._certificate import _LMIProblem
 
 
 def timed(fn, repeat: int = 3) -> float:
@@ -28,7 +28,7 @@ def main() -> None:
     model = dobsym.examples.coupled_scalar().model
     eso = dobsym.ESO(model, 0)
     b2 = coupling_bounds(2.0)
-    prob = stab._LMIProblem(loop, objective="attractive", rho=1.0, eps=1e-6)
+    prob = _LMIProblem(loop, objective="attractive", rho=1.0, eps=1e-6)
     prob.solve(b2, 1.33)  # compile once
     rows = [
         ("one Clarabel solve of (4.8)+(4.10), delta fixed (compiled)",

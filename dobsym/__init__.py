@@ -42,6 +42,7 @@ from .preview import (
 )
 from .stability import (
     ClosedLoop,
+    CoupledLoop,
     CouplingBounds,
     CouplingCheck,
     EllipsoidSolution,
@@ -49,6 +50,7 @@ from .stability import (
     certify_coupling,
     check_solution,
     closed_loop,
+    coupled_loop,
     instability_threshold,
     max_coupling,
     stability_certificate,
@@ -105,6 +107,7 @@ __all__ = [
     "SimulationResult",
     "simulate",
     "ClosedLoop",
+    "CoupledLoop",
     "CouplingBounds",
     "CouplingCheck",
     "EllipsoidSolution",
@@ -112,6 +115,7 @@ __all__ = [
     "certify_coupling",
     "check_solution",
     "closed_loop",
+    "coupled_loop",
     "instability_threshold",
     "max_coupling",
     "stability_certificate",

@@ -14,6 +14,8 @@ from hypothesis import strategies as st
 import dobsym
 from dobsym import CouplingBounds, DesignError, ModelError, SolverError
 from dobsym import stability as stab
+from dobsym.errors import ArgumentTypeError, OptionError
+from dobsym.stability import _certificate
 
 cs = importlib.import_module("dobsym.examples.coupled_scalar")
 
@@ -38,7 +40,7 @@ def eso(model):
 
 @pytest.fixture(scope="module")
 def loop(model, eso):
-    return dobsym.closed_loop(model, -2.0, -1.0, eso, L_SEC44)
+    return dobsym.coupled_loop(model, -2.0, -1.0, eso, L_SEC44)
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +103,7 @@ def half_ulp(printed: str) -> float:
 
 # --- the closed loop (4.6) ----------------------------------------------------------------------
 
-def test_closed_loop_matrices_of_sec44(loop):
+def test_coupled_loop_matrices_of_sec44(loop):
     # (4.6) by hand for A = Bu = Bw = Cy = 1, Kx = -2, K_w0 = -1, L = [41, 400]:
     # E_eta = [2, 1], A_bar - L C_bar = [[-40, 1], [-400, 0]], Gamma_1 = Bu K_w0 + Bw = 0
     np.testing.assert_array_equal(loop.Phi_c, SEC44_PHI)
@@ -118,7 +120,7 @@ def test_closed_loop_matrices_of_sec44(loop):
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 3), m=st.integers(1, 2),
        q=st.integers(1, 2))
-def test_closed_loop_is_the_assembled_loop(seed, n, m, q):
+def test_coupled_loop_is_the_assembled_loop(seed, n, m, q):
     # Property: xi' = Phi_c xi + Gamma_1 w + Gamma_2 w' (4.6) equals the derivative of
     # xi = [x; eta - eta_hat] computed from the plant (4.1), the ESO (3.17a) and the law (4.2).
     assume(q <= n)  # (A_bar, C_bar) observable with y = x needs q <= n (Assumption 3.3)
@@ -127,7 +129,7 @@ def test_closed_loop_is_the_assembled_loop(seed, n, m, q):
     mdl = dobsym.DisturbedModel(A, Bu, Bw, Cy=np.eye(n))
     eso = dobsym.ESO(mdl, 0)
     Kx, Kw, L = rng.normal(size=(m, n)), rng.normal(size=(m, q)), rng.normal(size=(n + q, n))
-    lp = dobsym.closed_loop(mdl, Kx, Kw, eso, L)
+    lp = dobsym.coupled_loop(mdl, Kx, Kw, eso, L)
     x, eh, w, wd = (rng.normal(size=n), rng.normal(size=n + q), rng.normal(size=q),
                     rng.normal(size=q))
     u = Kx @ eh[:n] + Kw @ eh[n:]
@@ -142,29 +144,43 @@ def test_closed_loop_is_the_assembled_loop(seed, n, m, q):
 
 def test_dobc_gains_pass_straight_in(model, eso):
     design = dobsym.dobc(model, gamma=1.0, r=0)
-    lp = dobsym.closed_loop(model, design.Kx, design.Kw[0], eso, L_SEC44)
+    lp = dobsym.coupled_loop(model, design.Kx, design.Kw[0], eso, L_SEC44)
     np.testing.assert_allclose(lp.Kx, design.Kx)
     np.testing.assert_allclose(lp.Kw0, design.Kw[0])
 
 
+def test_closed_loop_is_a_deprecated_alias(model, eso, loop):
+    # the old names stay for one release: closed_loop warns and builds the same loop (4.6)
+    with pytest.warns(DeprecationWarning, match="coupled_loop"):
+        old = dobsym.closed_loop(model, -2.0, -1.0, eso, L_SEC44)
+    assert isinstance(old, dobsym.CoupledLoop)
+    for name in ("L", "Kx", "Kw0", "E_eta", "Phi_c", "Gamma_1", "Gamma_2", "Delta_xi",
+                 "Delta_w"):
+        np.testing.assert_array_equal(getattr(old, name), getattr(loop, name))
+    assert (old.model, old.eso, old.n, old.q, old.size) == (loop.model, loop.eso, loop.n,
+                                                             loop.q, loop.size)
+    assert dobsym.ClosedLoop is dobsym.CoupledLoop
+    assert stab.closed_loop is dobsym.closed_loop and stab.ClosedLoop is stab.CoupledLoop
+
+
 # --- bad input ---------------------------------------------------------------------------------
 
-def test_closed_loop_bad_input(model, eso):
+def test_coupled_loop_bad_input(model, eso):
     with pytest.raises(ModelError, match="Kx must have 1 columns"):
-        dobsym.closed_loop(model, [[-2.0, 1.0]], -1.0, eso, L_SEC44)
+        dobsym.coupled_loop(model, [[-2.0, 1.0]], -1.0, eso, L_SEC44)
     with pytest.raises(ModelError, match="Kw0 must have 1 columns"):
-        dobsym.closed_loop(model, -2.0, [[-1.0, 0.0]], eso, L_SEC44)
+        dobsym.coupled_loop(model, -2.0, [[-1.0, 0.0]], eso, L_SEC44)
     with pytest.raises(ValueError, match="L must have 2 rows"):
-        dobsym.closed_loop(model, -2.0, -1.0, eso, [[41.0]])
+        dobsym.coupled_loop(model, -2.0, -1.0, eso, [[41.0]])
     with pytest.raises(DesignError, match="r = 0"):
-        dobsym.closed_loop(model, -2.0, -1.0, dobsym.ESO(model, 1), [[1.0], [2.0], [3.0]])
+        dobsym.coupled_loop(model, -2.0, -1.0, dobsym.ESO(model, 1), [[1.0], [2.0], [3.0]])
     other = model.replace(A=[[2.0]])
     with pytest.raises(ModelError, match="another model"):
-        dobsym.closed_loop(other, -2.0, -1.0, eso, L_SEC44)
+        dobsym.coupled_loop(other, -2.0, -1.0, eso, L_SEC44)
     with pytest.raises(TypeError, match="DisturbedModel"):
-        dobsym.closed_loop("model", -2.0, -1.0, eso, L_SEC44)
+        dobsym.coupled_loop("model", -2.0, -1.0, eso, L_SEC44)
     with pytest.raises(TypeError, match="ESO"):
-        dobsym.closed_loop(model, -2.0, -1.0, None, L_SEC44)
+        dobsym.coupled_loop(model, -2.0, -1.0, None, L_SEC44)
 
 
 @pytest.mark.parametrize("field", ["beta_w", "beta_wdot", "beta_dx", "beta_dw"])
@@ -192,7 +208,7 @@ def test_rho_must_be_positive(loop, rho):
 def test_certificate_bad_input(loop):
     with pytest.raises(TypeError, match="CouplingBounds"):
         dobsym.stability_certificate(loop, (3.0, 1.0, 2.0, 1.0), rho=1.0)
-    with pytest.raises(TypeError, match="ClosedLoop"):
+    with pytest.raises(TypeError, match="CoupledLoop"):
         dobsym.stability_certificate("loop", bounds_of(2.0), rho=1.0)
     with pytest.raises(ValueError, match="margin must be"):
         dobsym.stability_certificate(loop, bounds_of(2.0), rho=1.0, margin=0.5)
@@ -225,6 +241,42 @@ def test_threshold_and_bisection_bad_input(model, eso, loop):
         dobsym.max_coupling(loop, bounds_of, rho=1.0, bracket=(0.5, 2.0))
     with pytest.raises(ValueError, match="bracket must be a pair"):
         dobsym.max_coupling(loop, bounds_of, rho=1.0, bracket=3.0)
+
+
+def test_error_kinds_follow_the_policy(model, eso, loop, cert2):
+    # dobsym/errors.py: bad options -> OptionError, wrong kinds -> ArgumentTypeError, bad data ->
+    # ModelError; each message names the argument
+    with pytest.raises(OptionError, match="margin must be"):
+        dobsym.stability_certificate(loop, bounds_of(2.0), rho=1.0, margin=0.5)
+    with pytest.raises(OptionError, match="deltas must be"):
+        dobsym.certify_coupling(loop, bounds_of(2.0), rho=1.0, deltas=["a"])
+    with pytest.raises(OptionError, match="samples must be an integer >= 2"):
+        dobsym.instability_threshold(model, -2.0, -1.0, eso, L_SEC44, 1.0, bracket=(0, 20),
+                                     samples=1)
+    with pytest.raises(OptionError, match="tol must be finite and > 0"):
+        dobsym.max_coupling(loop, bounds_of, rho=1.0, bracket=(0.5, 2.0), tol=0.0)
+    with pytest.raises(ArgumentTypeError, match="bounds_of must be a callable"):
+        dobsym.max_coupling(loop, 3.0, rho=1.0, bracket=(0.5, 2.0))
+    with pytest.raises(ArgumentTypeError, match=r"bounds_of\(0.5\) must be a dobsym.Coupling"):
+        dobsym.max_coupling(loop, lambda b: (b + 1, 1, b, 1), rho=1.0, bracket=(0.5, 2.0))
+    with pytest.raises(ArgumentTypeError, match="loop must be a CoupledLoop"):
+        dobsym.max_coupling("loop", bounds_of, rho=1.0, bracket=(0.5, 2.0))
+    with pytest.raises(ArgumentTypeError, match="loop must be a CoupledLoop"):
+        stab.lmi_matrix("loop", bounds_of(2.0), np.eye(3), 1.0, 1.0, 0.0, 1.0)
+    with pytest.raises(ArgumentTypeError, match="bounds must be a dobsym.CouplingBounds"):
+        stab.lmi_matrix(loop, None, np.eye(3), 1.0, 1.0, 0.0, 1.0)
+    with pytest.raises(ModelError, match="tau must be a real number"):
+        dobsym.check_solution(loop, bounds_of(2.0), np.eye(3), 1.0, "x", 0.0, 1.0, rho=1.0)
+    with pytest.raises(OptionError, match="margin must be finite and >= 0"):
+        dobsym.check_solution(loop, bounds_of(2.0), np.eye(3), 1.0, 1.0, 0.0, 1.0, rho=1.0,
+                              margin=-1.0)
+    # delta = 0 violates Thm 4.2.1 (delta > 0): a result that is not certified, not a crash
+    sol = dobsym.check_solution(loop, bounds_of(2.0), np.eye(3), 0.0, 1.0, 0.0, 1.0, rho=1.0)
+    assert not sol.lmi_certified and not sol.certified
+    with pytest.raises(ModelError, match="direction must be a finite nonzero vector"):
+        cert2.attractive.boundary_point([np.nan, 0.0, 0.0])
+    with pytest.raises(ModelError, match="xi must"):
+        cert2.attractive.value("xi")
 
 
 # --- Thm 4.2.1 at beta = 2 (Sec. 4.4.2, Table 4.1) ----------------------------------------------
@@ -367,7 +419,7 @@ def test_solver_optimal_is_not_taken_on_trust(loop):
     # "infeasible" instead of raising.
     seen_optimal = 0
     for beta in (10.3, 11.0, 12.0):
-        prob = stab._LMIProblem(loop, objective="ball", rho=1.0, eps=1e-6)
+        prob = _certificate._LMIProblem(loop, objective="ball", rho=1.0, eps=1e-6)
         for delta in (1e-5, 1e-4, 1e-3, 0.1):
             sol, _, status = prob.solve(bounds_of(beta), delta)
             if sol is not None:
@@ -405,7 +457,7 @@ def test_uncoupled_disturbance_always_certified(loop):
 
 
 def test_solver_failure_raises(loop, monkeypatch):
-    monkeypatch.setattr(stab._LMIProblem, "solve",
+    monkeypatch.setattr(_certificate._LMIProblem, "solve",
                         lambda self, bounds, delta: (None, float("nan"), "solver_error"))
     with pytest.raises(SolverError, match="Clarabel failed") as exc:
         dobsym.stability_certificate(loop, bounds_of(2.0), rho=1.0, delta_inf=1.0, delta_0=1.0)
@@ -413,7 +465,7 @@ def test_solver_failure_raises(loop, monkeypatch):
 
 
 def test_unstable_phi_c_is_infeasible_result(model, eso):
-    lp = dobsym.closed_loop(model, 0.0, -1.0, eso, L_SEC44)  # A + Bu Kx = 1: not Hurwitz
+    lp = dobsym.coupled_loop(model, 0.0, -1.0, eso, L_SEC44)  # A + Bu Kx = 1: not Hurwitz
     c = dobsym.stability_certificate(lp, bounds_of(2.0), rho=1.0)
     assert not c.feasible and "Hurwitz" in c.message
 

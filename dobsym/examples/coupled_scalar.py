@@ -26,7 +26,7 @@ from ..errors import ModelError
 from ._base import CaseStudy, build_case
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..stability import ClosedLoop, CouplingBounds, StabilityCertificate
+    from ..stability import CoupledLoop, CouplingBounds, StabilityCertificate
 
 __all__ = [
     "COUPLED_THESIS",
@@ -101,14 +101,14 @@ def coupling_bounds(beta: float) -> CouplingBounds:
     return CouplingBounds(beta_w=beta + 1.0, beta_wdot=1.0, beta_dx=beta, beta_dw=1.0)
 
 
-def stability_loop(Kw0: float = -1.0) -> ClosedLoop:
+def stability_loop(Kw0: float = -1.0) -> CoupledLoop:
     """The closed loop (4.6) of the design model (4.13) with the DOBC (4.14) and the ESO."""
     from ..observer import ESO
-    from ..stability import closed_loop
+    from ..stability import coupled_loop
 
     case = coupled_scalar()
     p = case.params
-    return closed_loop(case.model, p["Kx"], Kw0, ESO(case.model, 0), [[p["L1"]], [p["L2"]]])
+    return coupled_loop(case.model, p["Kx"], Kw0, ESO(case.model, 0), [[p["L1"]], [p["L2"]]])
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,13 +190,16 @@ def stability_study(
     limits with and without (4.9), and the true instability thresholds with and without
     ``K_{w,0} w_hat``."""
     from ..observer import ESO
-    from ..stability import certify_coupling, instability_threshold, max_coupling
+    from ..stability import (
+        certify_coupling,
+        instability_threshold,
+        max_coupling,
+        stability_certificate,
+    )
 
     report = progress if progress is not None else (lambda f, m="": None)
     loop = stability_loop()
     report(0.05, "certificate, beta = 2")
-    from ..stability import stability_certificate
-
     cert = stability_certificate(loop, coupling_bounds(beta), rho=1.0)
     table = stability_certificate(loop, coupling_bounds(beta), rho=1.0, delta_inf=1.33,
                                   delta_0=0.5)

@@ -1,17 +1,4 @@
-"""Closed-loop stability of a DOBC with state-coupled disturbances (thesis Ch. 4, Thm 4.2.1).
-
-When the disturbance of the design model is really a modelling error, ``w = w(x, w~(t))`` depends
-on the state and the law (4.2) ``u = Kx x_hat + K_{w,0} w_hat`` closes a second loop through it.
-With the ESO (3.17a) for r = 0 and ``xi = [x; e_eta]``, ``e_eta = eta - eta_hat`` (4.3), the loop is
-(4.6)
-
-    xi' = Phi_c xi + Gamma_1 w + Gamma_2 w',
-
-    Phi_c = [[A + Bu Kx, Bu E_eta], [0, A_bar - L C_bar]],   E_eta = -[Kx, K_{w,0}],
-    Gamma_1 = [Bu K_{w,0} + Bw; 0],   Gamma_2 = [0; B_bar_f],
-
-and ``w' = dw/dx x' + dw/dw~ w~'`` with ``x' = Delta_xi xi + Delta_w w`` (Annex 1),
-``Delta_xi = [A + Bu Kx, Bu E_eta]``, ``Delta_w = Bu K_{w,0} + Bw`` (the thesis' Delta_f).
+"""The stability certificate of Thm 4.2.1 for the coupled loop (4.6), eqs. (4.8)-(4.11).
 
 Thm 4.2.1 bounds ``V = xi^T P xi`` by the S-procedure on ``|dw/dx x'| <= beta_dx |x'|`` (the LMI
 (4.8), with multiplier tau) and asks the ellipsoid's projection on x to fit in the ball
@@ -38,32 +25,23 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
 import scipy.optimize
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, check_instance, check_positive
-from .errors import ArgumentTypeError, DesignError, ModelError, SolverError
-from .model import DisturbedModel
-from .observer import ESO, observer_matrix
+from .._validation import as_matrix, as_vector, check_finite, check_instance, check_positive
+from ..errors import ModelError, OptionError, SolverError
+from ._loop import CoupledLoop, CouplingBounds, check_loop
 
 __all__ = [
-    "ClosedLoop",
-    "CouplingBounds",
-    "CouplingCheck",
     "EllipsoidSolution",
     "StabilityCertificate",
     "check_solution",
-    "certify_coupling",
-    "closed_loop",
-    "instability_threshold",
     "lmi_matrix",
-    "max_coupling",
     "stability_certificate",
 ]
 
@@ -71,143 +49,8 @@ _MARGIN = 1e-6
 _LOOSE = {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "tol_ktratio": 1e-5}
 
 
-
-
-@dataclass(frozen=True, eq=False)
-class ClosedLoop:
-    """Matrices of the closed loop (4.6) of the law (4.2) with the ESO (3.17a), r = 0.
-
-    Attributes: the design ``model`` (4.1), the ``eso`` (r = 0) and its gain ``L`` (n + q, p);
-    the gains ``Kx`` (m, n), ``Kw0`` (m, q) and ``E_eta = -[Kx, K_{w,0}]`` (4.5); ``Phi_c``
-    (2n + q, 2n + q), ``Gamma_1``, ``Gamma_2`` (2n + q, q) of (4.6); ``Delta_xi`` (n, 2n + q) and
-    ``Delta_w`` (n, q) with ``x' = Delta_xi xi + Delta_w w`` (the thesis also writes Delta_f);
-    the sizes ``n``, ``q`` and ``size = 2n + q``.
-    """
-
-    model: DisturbedModel
-    eso: ESO
-    L: np.ndarray
-    Kx: np.ndarray
-    Kw0: np.ndarray
-    E_eta: np.ndarray
-    Phi_c: np.ndarray
-    Gamma_1: np.ndarray
-    Gamma_2: np.ndarray
-    Delta_xi: np.ndarray
-    Delta_w: np.ndarray
-    n: int
-    q: int
-    size: int
-
-    @property
-    def eigenvalues(self) -> np.ndarray:
-        """Eigenvalues of Phi_c: those of A + Bu Kx and of A_bar - L C_bar."""
-        return np.linalg.eigvals(self.Phi_c)
-
-
-def _check_loop_inputs(
-    model: DisturbedModel, Kx: ArrayLike, Kw0: ArrayLike, eso: ESO, L: ArrayLike
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    check_instance("model", model, DisturbedModel)
-    check_instance("eso", eso, ESO, what="dobsym.ESO")
-    if eso.r != 0:
-        raise DesignError(
-            f"Thm 4.2.1 is stated for the ESO with r = 0; got r = {eso.r}. For r > 0 the loop "
-            "would be driven by w', ..., w^(r+1), whose bounds Assumption 4.1 does not give "
-            "(build the ESO with dobsym.ESO(model, 0))"
-        )
-    same = (eso.n, eso.q, eso.m, eso.p) == (model.n, model.q, model.m, model.p) and all(
-        np.array_equal(getattr(eso.model, k), getattr(model, k)) for k in ("A", "Bu", "Bw", "Cy")
-    )
-    if not same:
-        raise ModelError(
-            f"eso was built for another model ({eso!r}); build it with dobsym.ESO(model, 0)"
-        )
-    n, m, q = model.n, model.m, model.q
-    Kx_ = as_matrix("Kx", Kx, rows=m, cols=n, rows_label=f"m = {m}", cols_label=f"n = {n}",
-                    vector="row")
-    Kw_ = as_matrix("Kw0", Kw0, rows=m, cols=q, rows_label=f"m = {m}", cols_label=f"q = {q}",
-                    vector="row")
-    F = observer_matrix(eso, L)
-    L_ = as_matrix("L", L, rows=eso.l, cols=eso.p)
-    return Kx_, Kw_, F, L_
-
-
-def closed_loop(
-    model: DisturbedModel, Kx: ArrayLike, Kw0: ArrayLike, eso: ESO, L: ArrayLike
-) -> ClosedLoop:
-    """Closed-loop matrices (4.6) for ``u = Kx x_hat + K_{w,0} w_hat`` (4.2) and the ESO (3.17a).
-
-    Any gains are accepted (the thesis' example uses the hand-picked Kx = -2, K_{w,0} = -1; a
-    :class:`dobsym.DOBC` passes in as ``design.Kx, design.Kw[0]``).
-
-    Supported: the ESO with r = 0, as in Thm 4.2.1. r > 0 is refused: the estimation error would
-    then be driven by ``w^{(r+1)}`` and the law would feed ``w', ..., w^{(r)}`` into x', whose
-    bounds involve higher derivatives of ``w(x, w~)`` (second partial derivatives, ``x''``) that
-    Assumption 4.1 does not provide, so the S-procedure step of Annex 1 does not carry over
-    without a new assumption.
-
-    ``Kx`` is m x n, ``Kw0`` m x q, ``eso = dobsym.ESO(model, 0)``, ``L`` (n + q) x p. Raises
-    :class:`ModelError` for gains of the wrong shape or an ESO of another model, ``ValueError``
-    for L of the wrong shape, :class:`DesignError` for an ESO with r > 0.
-
-    Examples
-    --------
-    >>> import dobsym
-    >>> m = dobsym.examples.coupled_scalar().model
-    >>> loop = dobsym.closed_loop(m, -2.0, -1.0, dobsym.ESO(m, 0), [[41.0], [400.0]])
-    >>> loop.Phi_c.tolist()
-    [[-1.0, 2.0, 1.0], [0.0, -40.0, 1.0], [0.0, -400.0, 0.0]]
-    """
-    Kx_, Kw_, F, L_ = _check_loop_inputs(model, Kx, Kw0, eso, L)
-    n, q = model.n, model.q
-    E_eta = -np.hstack([Kx_, Kw_])
-    Acl = model.A + model.Bu @ Kx_
-    Phi_c = np.block([[Acl, model.Bu @ E_eta], [np.zeros((n + q, n)), F]])
-    Delta_w = model.Bu @ Kw_ + model.Bw
-    Gamma_1 = np.vstack([Delta_w, np.zeros((n + q, q))])
-    Gamma_2 = np.vstack([np.zeros((n, q)), eso.Bw])
-    Delta_xi = Phi_c[:n, :].copy()
-    arrays = (L_, Kx_, Kw_, E_eta, Phi_c, Gamma_1, Gamma_2, Delta_xi, Delta_w)
-    for a in arrays:
-        a.flags.writeable = False
-    return ClosedLoop(model, eso, *arrays, n=n, q=q, size=2 * n + q)
-
-
-
-
-@dataclass(frozen=True)
-class CouplingBounds:
-    """The bounds of Assumption 4.1, valid for ``|x| <= rho``.
-
-    ``|w| <= beta_w``, ``|w~'| <= beta_wdot``, ``|dw/dx| <= beta_dx``, ``|dw/dw~| <= beta_dw``
-    (beta_w is the thesis' beta_f of (4.9)). All must be finite and >= 0, and ``beta_w`` or
-    ``beta_dw * beta_wdot`` must be > 0 (otherwise w = 0 and there is nothing to bound).
-    """
-
-    beta_w: float
-    beta_wdot: float
-    beta_dx: float
-    beta_dw: float
-
-    def __post_init__(self) -> None:
-        for name in ("beta_w", "beta_wdot", "beta_dx", "beta_dw"):
-            v = check_positive(name, getattr(self, name), allow_zero=True)
-            object.__setattr__(self, name, v)
-        if self.beta_w == 0 and self.beta_dw * self.beta_wdot == 0:
-            raise ModelError(
-                "beta_w and beta_dw * beta_wdot are both 0: the disturbance is zero and Thm "
-                "4.2.1 reduces to Phi_c being Hurwitz"
-            )
-
-    @property
-    def alpha_2(self) -> float:
-        """Bound ``beta_dw beta_wdot`` of ``g_2 = dw/dw~ w~'`` in Lemma 4.2.1."""
-        return self.beta_dw * self.beta_wdot
-
-
 def lmi_matrix(
-    loop: ClosedLoop,
+    loop: CoupledLoop,
     bounds: CouplingBounds,
     P: ArrayLike,
     delta: float,
@@ -222,10 +65,14 @@ def lmi_matrix(
     Raises
     ------
     ModelError
-        If P is not (2n + q) x (2n + q).
+        If P is not a finite (2n + q) x (2n + q) matrix, or delta, tau, gamma_1, gamma_2 are not
+        finite real numbers.
+    ArgumentTypeError
+        ``loop`` not a :class:`CoupledLoop` or ``bounds`` not a :class:`CouplingBounds`.
     """
-    if not isinstance(loop, ClosedLoop):
-        raise ArgumentTypeError(f"loop must be a ClosedLoop (dobsym.closed_loop); got {type(loop)}")
+    check_loop(loop)
+    check_instance("bounds", bounds, CouplingBounds, what="dobsym.CouplingBounds")
+    delta, tau, gamma_1, gamma_2 = _lmi_scalars(delta, tau, gamma_1, gamma_2)
     N, q = loop.size, loop.q
     P_ = as_matrix("P", P, rows=N, cols=N, rows_label=f"2n + q = {N}",
                    cols_label=f"2n + q = {N}")
@@ -243,6 +90,13 @@ def lmi_matrix(
         [PG2.T, Z, Z, -gamma_2 * Iq],
     ])
     return 0.5 * (M + M.T)
+
+
+def _lmi_scalars(delta: object, tau: object, gamma_1: object,
+                 gamma_2: object) -> tuple[float, float, float, float]:
+    """The scalars of (4.8) as finite floats (any sign: a wrong sign is "not certified")."""
+    return (check_finite("delta", delta), check_finite("tau", tau),
+            check_finite("gamma_1", gamma_1), check_finite("gamma_2", gamma_2))
 
 
 def _jacobi_max_eig(M: np.ndarray) -> float:
@@ -308,8 +162,11 @@ class EllipsoidSolution:
 
     def value(self, xi: ArrayLike) -> np.ndarray:
         """``xi^T shape xi`` (<= 1 inside E_i) for one point (2n + q,) or time-major rows."""
-        X = np.atleast_2d(np.asarray(xi, dtype=float))
-        if X.shape[-1] != self.shape.shape[0]:
+        try:
+            X = np.atleast_2d(np.asarray(xi, dtype=float))
+        except (TypeError, ValueError):
+            raise ModelError(f"xi must be a real array of points; got {xi!r:.60}") from None
+        if X.ndim != 2 or X.shape[-1] != self.shape.shape[0]:
             raise ModelError(f"xi must have {self.shape.shape[0]} columns (2n + q); got shape "
                              f"{np.shape(xi)}")
         v = np.einsum("ti,ij,tj->t", X, self.shape, X)
@@ -317,15 +174,19 @@ class EllipsoidSolution:
 
     def boundary_point(self, direction: ArrayLike) -> np.ndarray:
         """The point of the boundary of E_i along ``direction`` (a nonzero (2n + q,) vector)."""
-        d = np.asarray(direction, dtype=float).reshape(-1)
-        if d.shape != (self.shape.shape[0],) or not np.any(d):
-            raise ModelError(f"direction must be a nonzero vector of length "
-                             f"{self.shape.shape[0]} (2n + q); got {direction!r}")
+        N = self.shape.shape[0]
+        try:
+            d = as_vector("direction", direction, size=N)
+        except ModelError:
+            d = np.zeros(N)
+        if not np.any(d):
+            raise ModelError(f"direction must be a finite nonzero vector of length {N} "
+                             f"(2n + q); got {direction!r}")
         return d / math.sqrt(float(d @ self.shape @ d))
 
 
 def check_solution(
-    loop: ClosedLoop,
+    loop: CoupledLoop,
     bounds: CouplingBounds,
     P: ArrayLike,
     delta: float,
@@ -343,9 +204,21 @@ def check_solution(
     negative definite with the relative margin: ``lambda_max(D Psi D) <= -margin`` and
     ``lambda_min(D_P P D_P) >= margin`` (Jacobi scalings), ``delta > 0``, ``tau > 0``,
     ``gamma_1, gamma_2 >= 0``. (4.9) is certified if ``radius_x <= rho (1 - margin)``.
+
+    Raises
+    ------
+    ModelError
+        P of the wrong shape, non-finite values, or rho not finite and > 0.
+    OptionError
+        margin not finite and >= 0.
+    ArgumentTypeError
+        ``loop`` not a :class:`CoupledLoop` or ``bounds`` not a :class:`CouplingBounds`.
     """
+    check_loop(loop)
+    check_instance("bounds", bounds, CouplingBounds, what="dobsym.CouplingBounds")
     rho_ = check_positive("rho", rho)
-    check_instance("bounds", bounds, CouplingBounds)
+    margin = check_positive("margin", margin, error=OptionError, allow_zero=True)
+    delta, tau, gamma_1, gamma_2 = _lmi_scalars(delta, tau, gamma_1, gamma_2)
     Psi = lmi_matrix(loop, bounds, P, delta, tau, gamma_1, gamma_2)
     P_ = np.asarray(P, dtype=float)
     P_ = 0.5 * (P_ + P_.T)
@@ -355,7 +228,8 @@ def check_solution(
     p_ok = -_jacobi_max_eig(-P_) >= margin
     scalars_ok = delta > 0 and tau > 0 and gamma_1 >= 0 and gamma_2 >= 0
     lmi_ok = bool(p_ok and scalars_ok and jac <= -margin)
-    level = (gamma_1 * bounds.beta_w**2 + gamma_2 * bounds.alpha_2**2) / delta
+    c = gamma_1 * bounds.beta_w**2 + gamma_2 * bounds.alpha_2**2
+    level = c / delta if delta > 0 else math.nan
     if p_ok and level > 0:
         Pp = _schur_x(P_, n)
         lam_x = float(np.linalg.eigvalsh(Pp)[0])
@@ -380,17 +254,13 @@ def check_solution(
     )
 
 
-
-_OBJECTIVES = ("attractive", "initial", "ball")
-
-
-def _balancing(loop: ClosedLoop) -> np.ndarray:
+def _balancing(loop: CoupledLoop) -> np.ndarray:
     """Diagonal T (powers of 2) balancing Phi_c; the LMIs are solved for ``T P T``."""
     _, (scale, _) = scipy.linalg.matrix_balance(loop.Phi_c, permute=False, separate=True)
     return np.asarray(scale, dtype=float)
 
 
-def _delta_sup(loop: ClosedLoop) -> float:
+def delta_sup(loop: CoupledLoop) -> float:
     """delta must satisfy delta < -2 max Re eig(Phi_c) for psi_iss < 0 to be possible."""
     return float(-2.0 * np.max(np.linalg.eigvals(loop.Phi_c).real))
 
@@ -405,7 +275,7 @@ class _LMIProblem:
     The variables are ``T P T`` for the balancing T of Phi_c (better conditioned for Clarabel).
     """
 
-    def __init__(self, loop: ClosedLoop, *, objective: str, rho: float, eps: float) -> None:
+    def __init__(self, loop: CoupledLoop, *, objective: str, rho: float, eps: float) -> None:
         import cvxpy as cp
 
         self.loop, self.objective, self.rho, self.eps = loop, objective, rho, eps
@@ -488,8 +358,6 @@ class _LMIProblem:
                     continue
             status = str(self.prob.status)
             break
-        if status == "solver_error":
-            return None, math.nan, status
         if self.P.value is None or status not in ("optimal", "optimal_inaccurate"):
             return None, math.nan, status
         s = self.s
@@ -501,19 +369,23 @@ class _LMIProblem:
         return sol, float(np.asarray(self.v.value)), status
 
 
-def _delta_grid(loop: ClosedLoop, deltas: Sequence[float] | None) -> np.ndarray:
+def delta_grid(loop: CoupledLoop, deltas: Sequence[float] | None) -> np.ndarray:
+    """The grid of the delta search: ``deltas`` sorted, or 15 log-spaced points below sup."""
     if deltas is not None:
-        d = np.asarray(deltas, dtype=float).reshape(-1)
+        msg = f"deltas must be a non-empty sequence of finite values > 0; got {deltas!r}"
+        try:
+            d = np.asarray(deltas, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise OptionError(msg) from None
         if d.size == 0 or not np.all(np.isfinite(d)) or np.any(d <= 0):
-            raise ModelError(f"deltas must be a non-empty sequence of finite values > 0; got "
-                             f"{deltas!r}")
+            raise OptionError(msg)
         return np.sort(d)
-    sup = _delta_sup(loop)
+    sup = delta_sup(loop)
     return sup * np.geomspace(1e-3, 0.98, 15)
 
 
-def _search_delta(
-    loop: ClosedLoop,
+def search_delta(
+    loop: CoupledLoop,
     bounds: CouplingBounds,
     *,
     objective: str,
@@ -521,9 +393,13 @@ def _search_delta(
     eps: float,
     grid: np.ndarray,
     refine: bool,
-    accept: Callable[[EllipsoidSolution, float], bool] | None = None,
+    accept: Callable[[EllipsoidSolution], bool] | None = None,
 ) -> tuple[EllipsoidSolution | None, list[str]]:
-    """1-D search on delta: the grid, then a bounded golden-section refinement (log delta)."""
+    """1-D search on delta: the grid, then a bounded golden-section refinement (log delta).
+
+    Returns the best re-checked solution (None if none passed) and every solver status met;
+    the grid search stops early at the first best solution that ``accept`` takes.
+    """
     sign = -1.0 if objective == "initial" else 1.0  # maximise sign * objective
     best: tuple[float, EllipsoidSolution] | None = None
     statuses: list[str] = []
@@ -546,7 +422,7 @@ def _search_delta(
     values = []
     for d in grid:
         values.append(merit(float(d)))
-        if accept is not None and best is not None and accept(best[1], best[0]):
+        if accept is not None and best is not None and accept(best[1]):
             return best[1], statuses
     if refine and best is not None and len(grid) >= 2:
         i = int(np.argmax(values))
@@ -572,7 +448,7 @@ class StabilityCertificate:
     ``"infeasible"``; ``message`` explains it; ``solver_status`` lists every Clarabel status met.
     """
 
-    loop: ClosedLoop
+    loop: CoupledLoop
     bounds: CouplingBounds
     rho: float
     attractive: EllipsoidSolution | None
@@ -591,26 +467,47 @@ class StabilityCertificate:
         return None if self.initial is None else self.initial.P
 
 
-def _check_common(loop: object, bounds: object, rho: object, margin: object) -> tuple[float, float]:
-    if not isinstance(loop, ClosedLoop):
-        raise ArgumentTypeError(f"loop must be a ClosedLoop (dobsym.closed_loop); got "
-                        f"{type(loop).__name__}")
+def check_common(loop: object, bounds: object, rho: object, margin: object) -> tuple[float, float]:
+    """Validate the arguments shared by the certificate and the searches; return (rho, eps)."""
+    check_loop(loop)
     check_instance("bounds", bounds, CouplingBounds, what="dobsym.CouplingBounds")
     rho_ = check_positive("rho", rho)
-    eps = check_positive("margin", margin)
+    eps = check_positive("margin", margin, error=OptionError)
     if eps >= 1e-2:
-        raise ModelError(f"margin must be in (0, 1e-2); got {margin!r}")
+        raise OptionError(f"margin must be in (0, 1e-2); got {margin!r}")
     return rho_, eps
 
 
 def _fixed_delta(name: str, value: object) -> np.ndarray | None:
+    """The one-point grid of a fixed delta_inf / delta_0 option (None: search delta)."""
     if value is None:
         return None
-    return np.array([check_positive(name, value)])
+    return np.array([check_positive(name, value, error=OptionError)])
+
+
+def _verdict(att: EllipsoidSolution | None, ini: EllipsoidSolution | None,
+             rho: float) -> tuple[EllipsoidSolution | None, bool, str, str]:
+    """(attractive set, feasible, status, message) of Thm 4.2.1 from the two searches."""
+    if ini is not None and ini.certified and (att is None or not att.certified):
+        # E_0 itself satisfies (4.8)-(4.9): it is also a valid (if larger) attractive set.
+        att = ini
+    feasible = att is not None and ini is not None and att.certified and ini.certified
+    if feasible and att is not None:
+        return att, True, "certified", (
+            f"(4.8)-(4.9) hold: trajectories from E_0 keep |x| <= {rho:g} and approach "
+            f"E_inf^perp (|x| <= {att.radius_x:.4g}) with decay rate {att.delta / 2:.4g}")
+    if att is not None and att.lmi_certified and ini is None:
+        return att, False, "ball_violated", (
+            "(4.8) holds but no solution also satisfies (4.9): the ellipsoids do not fit in "
+            f"B_r (rho = {rho:g}); the smallest E_inf^perp found has radius "
+            f"{att.radius_x:.4g}")
+    return att, False, "infeasible", (
+        "no solution of (4.8)-(4.9) passed the numerical re-check: stability cannot be "
+        "certified for these bounds")
 
 
 def stability_certificate(
-    loop: ClosedLoop,
+    loop: CoupledLoop,
     bounds: CouplingBounds,
     *,
     rho: float,
@@ -632,8 +529,8 @@ def stability_certificate(
 
     Parameters
     ----------
-    loop : ClosedLoop
-        From :func:`closed_loop`.
+    loop : CoupledLoop
+        From :func:`~dobsym.coupled_loop`.
     bounds : CouplingBounds
         Assumption 4.1.
     rho : float
@@ -654,24 +551,28 @@ def stability_certificate(
     ------
     SolverError
         If Clarabel failed on every solve (no solve ended optimal or infeasible).
-    ValueError, TypeError
-        Bad rho, margin, deltas, or arguments of the wrong type.
+    ModelError
+        rho not finite and > 0.
+    OptionError
+        Bad margin, deltas, delta_inf or delta_0.
+    ArgumentTypeError
+        ``loop`` not a :class:`CoupledLoop` or ``bounds`` not a :class:`CouplingBounds`.
     """
-    rho_, eps = _check_common(loop, bounds, rho, margin)
+    rho_, eps = check_common(loop, bounds, rho, margin)
     fixed_inf = _fixed_delta("delta_inf", delta_inf)
     fixed_0 = _fixed_delta("delta_0", delta_0)
-    grid = _delta_grid(loop, deltas)
-    sup = _delta_sup(loop)
+    grid = delta_grid(loop, deltas)
+    sup = delta_sup(loop)
     if sup <= 0:
         return StabilityCertificate(
             loop, bounds, rho_, None, None, False, "infeasible",
             f"Phi_c is not Hurwitz (max Re eig = {-sup / 2:.6g}): A + Bu Kx and A_bar - L C_bar "
             "must be Hurwitz for (4.8) to have a solution", (),
         )
-    att, st1 = _search_delta(loop, bounds, objective="attractive", rho=rho_, eps=eps,
+    att, st1 = search_delta(loop, bounds, objective="attractive", rho=rho_, eps=eps,
                              grid=fixed_inf if fixed_inf is not None else grid,
                              refine=fixed_inf is None)
-    ini, st0 = _search_delta(loop, bounds, objective="initial", rho=rho_, eps=eps,
+    ini, st0 = search_delta(loop, bounds, objective="initial", rho=rho_, eps=eps,
                              grid=fixed_0 if fixed_0 is not None else grid,
                              refine=fixed_0 is None)
     statuses = tuple(st1 + st0)
@@ -683,192 +584,5 @@ def stability_certificate(
             f"Clarabel failed on every solve of (4.8) (statuses: {sorted(set(statuses))})",
             status=statuses,
         )
-    if ini is not None and ini.certified and (att is None or not att.certified):
-        # E_0 itself satisfies (4.8)-(4.9): it is also a valid (if larger) attractive set.
-        att = ini
-    feasible = att is not None and ini is not None and att.certified and ini.certified
-    if feasible and att is not None:
-        status, msg = "certified", (
-            f"(4.8)-(4.9) hold: trajectories from E_0 keep |x| <= {rho_:g} and approach "
-            f"E_inf^perp (|x| <= {att.radius_x:.4g}) with decay rate {att.delta / 2:.4g}")
-    elif att is not None and att.lmi_certified and ini is None:
-        status, msg = "ball_violated", (
-            "(4.8) holds but no solution also satisfies (4.9): the ellipsoids do not fit in "
-            f"B_r (rho = {rho_:g}); the smallest E_inf^perp found has radius "
-            f"{att.radius_x:.4g}")
-    else:
-        status, msg = "infeasible", (
-            "no solution of (4.8)-(4.9) passed the numerical re-check: stability cannot be "
-            "certified for these bounds")
-    return StabilityCertificate(loop, bounds, rho_, att, ini, bool(feasible), status, msg,
-                                statuses)
-
-
-
-
-@dataclass(frozen=True, eq=False)
-class CouplingCheck:
-    """Whether one coupling level is certified by Thm 4.2.1 (see :func:`certify_coupling`).
-
-    ``certified``: some delta gives a solution of (4.8) (and of (4.9) if ``ball_condition``)
-    that passes :func:`check_solution`; ``delta`` and ``solution`` are that delta (nan if none)
-    and that :class:`EllipsoidSolution`; ``solver_status`` lists the Clarabel statuses met.
-    """
-
-    certified: bool
-    delta: float
-    solution: EllipsoidSolution | None
-    ball_condition: bool
-    solver_status: tuple[str, ...]
-
-
-def certify_coupling(
-    loop: ClosedLoop,
-    bounds: CouplingBounds,
-    *,
-    rho: float,
-    ball_condition: bool = True,
-    deltas: Sequence[float] | None = None,
-    margin: float = _MARGIN,
-) -> CouplingCheck:
-    """Is there one solution of (4.8)-(4.9) (Thm 4.2.1) for these bounds?
-
-    One solution serves as both i = 0 and i = inf. For each delta of the grid, maximise
-    ``mu = lambda_min(P_perp)`` (k = 1) under (4.8); certified as soon as a re-checked solution
-    has ``radius_x < rho`` (or, with ``ball_condition=False``, as soon as (4.8) alone passes the
-    re-check); with (4.9), if the grid finds none, the best delta is refined by golden section.
-    Solver failures count as "not certified".
-    """
-    rho_, eps = _check_common(loop, bounds, rho, margin)
-    grid = _delta_grid(loop, deltas)
-    if _delta_sup(loop) <= 0:
-        return CouplingCheck(False, math.nan, None, bool(ball_condition), ())
-
-    def accept(sol: EllipsoidSolution, _m: float) -> bool:
-        return sol.certified if ball_condition else sol.lmi_certified
-
-    sol, statuses = _search_delta(loop, bounds, objective="ball", rho=rho_, eps=eps, grid=grid,
-                                  refine=bool(ball_condition), accept=accept)
-    if sol is not None and accept(sol, 0.0):
-        return CouplingCheck(True, sol.delta, sol, bool(ball_condition), tuple(statuses))
-    return CouplingCheck(False, math.nan, None, bool(ball_condition), tuple(statuses))
-
-
-def _check_bracket(bracket: object) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in cast("Iterable[Any]", bracket))  # TypeError if not
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"bracket must be a pair (lo, hi) of numbers; got {bracket!r}") from exc
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ModelError(f"bracket must satisfy lo < hi (finite); got {bracket!r}")
-    return lo, hi
-
-
-def max_coupling(
-    loop: ClosedLoop,
-    bounds_of: Callable[[float], CouplingBounds],
-    *,
-    rho: float,
-    bracket: tuple[float, float],
-    ball_condition: bool = True,
-    tol: float = 1e-3,
-    deltas: Sequence[float] | None = None,
-    margin: float = _MARGIN,
-) -> float:
-    """Largest coupling level beta certified by Thm 4.2.1, by bisection on ``bounds_of(beta)``.
-
-    ``bounds_of(beta)`` returns the :class:`CouplingBounds` of level beta (Sec. 4.4: beta_w =
-    beta + 1, beta_dx = beta). Each level is tested with :func:`certify_coupling`; the returned
-    value is the largest level found certified, within ``tol`` of the first uncertified one.
-    Use ``certify_coupling(loop, bounds_of(beta_lim), ...)`` for the delta that reaches it.
-
-    Raises
-    ------
-    ValueError
-        If the lower end of the bracket is not certified or the upper end is (the bracket does
-        not contain the transition), or for a bad bracket / tol.
-    """
-    lo, hi = _check_bracket(bracket)
-    tol_ = check_positive("tol", tol)
-    if not callable(bounds_of):
-        raise ArgumentTypeError("bounds_of must be a callable beta -> CouplingBounds")
-
-    def certified(beta: float) -> bool:
-        b = bounds_of(beta)
-        return certify_coupling(loop, b, rho=rho, ball_condition=ball_condition, deltas=deltas,
-                                margin=margin).certified
-
-    if not certified(lo):
-        raise ModelError(f"the bracket does not contain the transition: beta = {lo:g} (lower "
-                         "end) is not certified; lower it")
-    if certified(hi):
-        raise ModelError(f"the bracket does not contain the transition: beta = {hi:g} (upper "
-                         "end) is still certified; raise it")
-    while hi - lo > tol_:
-        mid = 0.5 * (lo + hi)
-        if certified(mid):
-            lo = mid
-        else:
-            hi = mid
-    return lo
-
-
-def _assembled_loop(model: DisturbedModel, Kx: np.ndarray, Kw: np.ndarray, eso: ESO,
-                    F: np.ndarray, L: np.ndarray, A_true: np.ndarray) -> np.ndarray:
-    """State matrix of [x; eta_hat] for the true plant x' = A_true x + Bu u + Bw w~ (w~ = 0)."""
-    Kbar = np.hstack([Kx, Kw])
-    return np.block([
-        [A_true, model.Bu @ Kbar],
-        [L @ model.Cy, F + eso.Bu @ Kbar],
-    ])
-
-
-def instability_threshold(
-    model: DisturbedModel,
-    Kx: ArrayLike,
-    Kw0: ArrayLike,
-    eso: ESO,
-    L: ArrayLike,
-    delta_A: ArrayLike,
-    *,
-    bracket: tuple[float, float],
-    samples: int = 200,
-) -> float:
-    """Smallest beta at which the true loop with ``x' = (A + beta delta_A) x + Bu u + Bw w~``
-    loses stability (Sec. 4.4.2), from the eigenvalues of the assembled loop.
-
-    The loop state is ``[x; eta_hat]`` with the law (4.2) and the ESO (3.17a) (r = 0); its
-    spectral abscissa is sampled at ``samples`` points of the bracket and the first sign change
-    is refined with Brent's method (a loss of stability shorter than the sampling step could be
-    missed).
-
-    Raises
-    ------
-    ValueError
-        If the loop is already unstable at ``bracket[0]`` or stays stable on the whole bracket.
-    ModelError
-        delta_A of the wrong shape (must be n x n), gains of the wrong shape.
-    """
-    Kx_, Kw_, F, L_ = _check_loop_inputs(model, Kx, Kw0, eso, L)
-    n = model.n
-    dA = as_matrix("delta_A", delta_A, rows=n, cols=n, rows_label=f"n = {n}",
-                   cols_label=f"n = {n}")
-    lo, hi = _check_bracket(bracket)
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 2:
-        raise ModelError(f"samples must be an integer >= 2; got {samples!r}")
-
-    def abscissa(beta: float) -> float:
-        M = _assembled_loop(model, Kx_, Kw_, eso, F, L_, model.A + beta * dA)
-        return float(np.max(np.linalg.eigvals(M).real))
-
-    betas = np.linspace(lo, hi, samples)
-    if abscissa(lo) >= 0:
-        raise ModelError(f"the bracket does not contain the transition: the loop is already "
-                         f"unstable at beta = {lo:g} (max Re eig = {abscissa(lo):.4g})")
-    prev = lo
-    for b in betas[1:]:
-        if abscissa(float(b)) >= 0:
-            return float(scipy.optimize.brentq(abscissa, prev, float(b), xtol=1e-12))
-        prev = float(b)
-    raise ModelError(f"the bracket does not contain the transition: the loop is stable on the "
-                     f"whole bracket [{lo:g}, {hi:g}]")
+    att, feasible, status, msg = _verdict(att, ini, rho_)
+    return StabilityCertificate(loop, bounds, rho_, att, ini, feasible, status, msg, statuses)
