@@ -6,11 +6,27 @@ Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order E
 """
 
 from . import examples, lmi
-from ._controller import Controller, PredictorController, controller, predictor_controller
+from ._controller import (
+    Controller,
+    Description,
+    PredictorController,
+    SampledController,
+    SampledLoop,
+    controller,
+    predictor_controller,
+)
 from ._dobc import DOBC, dobc, rejection_gain
 from ._simulate import SimulationDiverged, SimulationResult, simulate
-from .codegen import CBuildError, CPackage, CVerification, generate_c, verify_c
-from .errors import DesignError, DobsymError, ModelError, SolverError
+from .codegen import CPackage, generate_c
+from .errors import (
+    ArgumentTypeError,
+    CBuildError,
+    DesignError,
+    DobsymError,
+    ModelError,
+    OptionError,
+    SolverError,
+)
 from .lmi import ObserverLMI, lmi_observer_gain
 from .model import DisturbedModel, Linearization, linearize
 from .observer import ESO
@@ -55,14 +71,33 @@ from .stability import (
     max_coupling,
     stability_certificate,
 )
+from .verify import (
+    ClosedLoopTrace,
+    CRun,
+    CVerification,
+    record_trace,
+    roundoff_bound,
+    run_c,
+    verify_c,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "ArgumentTypeError",
     "CBuildError",
     "CPackage",
+    "ClosedLoopTrace",
+    "CRun",
     "CVerification",
+    "Description",
+    "OptionError",
+    "SampledController",
+    "SampledLoop",
     "generate_c",
+    "record_trace",
+    "roundoff_bound",
+    "run_c",
     "verify_c",
     "Controller",
     "DOBC",

@@ -1,20 +1,24 @@
 """ESO + DOBC controllers (3.17) as CasADi Functions: the object simulated and shipped as C.
 
 All signals are in the design model's coordinates (deviations from the operating point).
-A sampled controller's ``step`` is the ``casadi.Function``
+Every sampled controller implements one interface, :class:`SampledController`:
 
     step: (eta[ns], y[p], u_prev[m]) -> (eta_next[ns], u[m])
 
-where ``eta`` is the carried observer state (see :class:`dobsym.observer.DiscreteObserver`),
-``y`` the sample y_k and ``u_prev`` the input actually applied over the last period. The step
-forms the estimate eta_hat_k, computes u_k = clamp(K eta_hat_k, u_min, u_max) (3.17b) and
-propagates the observer. A continuous controller (``Ts=None``) exposes ``rhs`` and ``output``
-instead, for integration together with the plant.
+where ``eta`` is the carried state (``ns = state_size``), ``y`` the sample y_k and ``u_prev``
+the input issued at the previous sample. The step forms the estimate eta_hat_k, computes
+u_k = clamp(law, u_min, u_max) and propagates the observer. ``estimate`` and ``law`` expose the
+estimate and the unclamped law formed inside ``step``; ``sampled_loop()`` certifies the sampled
+loop with the design model; ``describe()`` is the text of the generated C's documentation.
 
-:func:`predictor_controller` builds the sampled controller of an input-delay model (Sec. 5.3-5.4):
-the ESO (5.14a) fed u(t - h), the DOBP prediction (5.14b)/(5.16) and the FSA law (5.19), with the
-same ``step`` signature; its carried state also holds the d = h / Ts past inputs (see
-:class:`PredictorController`).
+Two kinds implement it:
+
+* :func:`controller` — the ESO (3.17a) with the DOBC law (3.17b), u = K eta_hat. With
+  ``Ts=None`` it is a continuous-time controller instead (``rhs`` and ``output``, for
+  integration together with the plant; not a sampled controller);
+* :func:`predictor_controller` — for an input-delay model (Sec. 5.3-5.4): the ESO (5.14a) fed
+  u(t - h), the DOBP prediction (5.14b)/(5.16) and the FSA law (5.19); its carried state also
+  holds the d = h / Ts past inputs (see :class:`PredictorController`).
 """
 
 from __future__ import annotations
@@ -25,35 +29,29 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._controller_base import (
+    Description,
+    SampledController,
+    SampledLoop,
+    clamp,
+    eso_roundoff_bound,
+    gamma_k,
+    limits,
+)
 from ._dobc import DOBC
+from ._linalg import expm
 from ._validation import as_matrix, as_vector, check_choice, check_instance, check_positive
 from .errors import ModelError
-from .observer import ESO, DiscreteObserver, _check_gain, discretize
+from .model import DisturbedModel
+from .observer import ESO, DiscreteObserver, _check_gain
 from .predictor import DOBP
 
-__all__ = ["Controller", "PredictorController", "controller", "predictor_controller"]
-
-
-def _clamp(u: ca.SX, lo: np.ndarray | None, hi: np.ndarray | None) -> ca.SX:
-    if lo is not None:
-        u = ca.fmax(u, ca.DM(lo))
-    if hi is not None:
-        u = ca.fmin(u, ca.DM(hi))
-    return u
-
-
-def _limits(
-    u_min: ArrayLike | None, u_max: ArrayLike | None, m: int
-) -> tuple[np.ndarray | None, np.ndarray | None]:
-    lo = None if u_min is None else as_vector("u_min", np.broadcast_to(u_min, (m,)), size=m)
-    hi = None if u_max is None else as_vector("u_max", np.broadcast_to(u_max, (m,)), size=m)
-    if lo is not None and hi is not None and np.any(lo > hi):
-        raise ModelError(f"u_min must not exceed u_max; got u_min = {lo}, u_max = {hi}")
-    return lo, hi
+__all__ = ["Controller", "Description", "PredictorController", "SampledController",
+           "SampledLoop", "controller", "predictor_controller"]
 
 
 @dataclass(frozen=True, eq=False)
-class Controller:
+class Controller(SampledController):
     """A high-order ESO-based controller (3.17): observer gain L and feedback gain K.
 
     Attributes
@@ -74,6 +72,8 @@ class Controller:
         ``(eta, y, u_prev) -> (eta_next, u)`` (sampled controllers).
     estimate : casadi.Function or None
         ``(eta, y, u_prev) -> eta_hat``: the estimate [x_hat; w_hat_r] formed inside ``step``.
+    law : casadi.Function or None
+        ``(eta, y, u_prev) -> u_raw``: K eta_hat before the limits.
     rhs : casadi.Function
         ``(eta_hat, y, u) -> eta_hat_dot`` of (3.17a) (continuous observer).
     output : casadi.Function
@@ -91,13 +91,10 @@ class Controller:
     discrete: DiscreteObserver | None
     step: ca.Function | None
     estimate: ca.Function | None
+    law: ca.Function | None
     rhs: ca.Function
     output: ca.Function
-
-    @property
-    def state_size(self) -> int:
-        """Size of the carried state ``eta`` of ``step`` (= l)."""
-        return self.eso.l
+    delay_samples: int = 0  # no input buffer: this controller compensates no delay
 
     def initial_state(
         self,
@@ -120,9 +117,43 @@ class Controller:
         d = self.discrete
         return e0 - d.Gamma_u @ u0 - d.Gamma_2 @ yv
 
+    def describe(self) -> Description:
+        """The step in words, for the generated C's header and README."""
+        d = self.sampled_parts("describe")[1]
+        r, Ts, meth = self.eso.r, f"{d.Ts:.17g}", d.method.upper()
+        return Description(
+            title="ESO + DOBC controller",
+            summary=(
+                f"Controller: high-order ESO (3.17a) with r = {r}, sampled at Ts = {Ts} "
+                f"({meth} hold on y),",
+                "and the DOBC law u = clamp(K eta_hat, u_min, u_max) (3.17b), K = [Kx, Kv Phi] "
+                "(Thm 3.3.1).",
+            ),
+            steps=(
+                "1. estimate  `eta_hat = eta + Gamma_u u_prev + Gamma_2 y_k`  (high-order ESO "
+                "(3.17a),",
+                f"   exact {meth} discretization; `eta_hat = [x_hat; w_hat; w_hat'; ...]`, "
+                f"r = {r}),",
+                "2. control   `u_k = clamp(K eta_hat, u_min, u_max)`  (DOBC law (3.17b), "
+                "`K = [Kx, Kv Phi]`),",
+                f"   limits: {self.limits_text()},",
+                "3. propagate `eta = Phi eta_hat + (Gamma_1 - Gamma_2) y_k`, remember "
+                "`u_prev = u_k`.",
+            ),
+            state="size of the carried observer state eta (l = n + (r+1) q)",
+        )
+
+    def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
+                       eps: float) -> tuple[np.ndarray, np.ndarray]:
+        """First-order round-off bound of the step along a trace (see
+        :func:`dobsym.roundoff_bound`): the ESO estimate, the law and the propagation."""
+        d = self.sampled_parts("roundoff_bound")[1]
+        E, d1, eta_hat = eso_roundoff_bound(d, eta, y, u_prev, eps, v_rounded=False)
+        return self.law_roundoff(eta_hat, E + d1.max(axis=0), eps), E
+
 
 def controller(
-    design: DOBC | object,
+    design: DOBC | ArrayLike,
     eso: ESO,
     L: ArrayLike,
     *,
@@ -139,7 +170,7 @@ def controller(
         A :class:`DOBC` with ``design.r == eso.r`` (its ``K = [Kx, Kv Phi]`` is used), or the
         gain K itself.
     eso : ESO
-    L : array_like (l, p)
+    L : array_like (l, p) or ObserverGain
         Observer gain.
     Ts : float, optional
         Sample time of a sampled-data controller; None for continuous time.
@@ -165,41 +196,31 @@ def controller(
         dob = None
     L_ = _check_gain(eso, L)
     check_choice("method", method, ("zoh", "foh"))
-    lo, hi = _limits(u_min, u_max, m)
-
+    lo, hi = limits(u_min, u_max, m)
     eta = ca.SX.sym("eta", l)
-    y = ca.SX.sym("y", p)
-    u_in = ca.SX.sym("u", m)
-    F = eso.A - L_ @ eso.C
-    rhs = ca.Function(
-        "eso_rhs",
-        [eta, y, u_in],
-        [ca.mtimes(ca.DM(F), eta) + ca.mtimes(ca.DM(eso.Bu), u_in) + ca.mtimes(ca.DM(L_), y)],
-        ["eta_hat", "y", "u"],
-        ["eta_hat_dot"],
-    )
-    output = ca.Function("dobc_output", [eta], [_clamp(ca.mtimes(ca.DM(K), eta), lo, hi)],
+    output = ca.Function("dobc_output", [eta], [clamp(ca.mtimes(ca.DM(K), eta), lo, hi)],
                          ["eta_hat"], ["u"])
-    disc = step = estimate = None
+    disc = step = estimate = law = None
     T = None
     if Ts is not None:
         T = check_positive("Ts", Ts)
-        disc = discretize(eso, L_, T, method)
+        disc = eso.discretize(L_, T, method=method)
+        obs = disc.step_function()
+        y = ca.SX.sym("y", p)
         u_prev = ca.SX.sym("u_prev", m)
-        eta_hat = (eta + ca.mtimes(ca.DM(disc.Gamma_u), u_prev)
-                   + ca.mtimes(ca.DM(disc.Gamma_2), y))
-        u = _clamp(ca.mtimes(ca.DM(K), eta_hat), lo, hi)
-        eta_next = ca.mtimes(ca.DM(disc.Phi), eta_hat) + ca.mtimes(
-            ca.DM(disc.Gamma_1 - disc.Gamma_2), y)
-        step = ca.Function("dobc_step", [eta, y, u_prev], [eta_next, u],
-                           ["eta", "y", "u_prev"], ["eta_next", "u"])
-        estimate = ca.Function("dobc_estimate", [eta, y, u_prev], [eta_hat],
-                               ["eta", "y", "u_prev"], ["eta_hat"])
+        eta_next, eta_hat = obs(eta, y, u_prev)
+        u_raw = ca.mtimes(ca.DM(K), eta_hat)
+        args, names = [eta, y, u_prev], ["eta", "y", "u_prev"]
+        step = ca.Function("dobc_step", args, [eta_next, clamp(u_raw, lo, hi)], names,
+                           ["eta_next", "u"])
+        estimate = ca.Function("dobc_estimate", args, [eta_hat], names, ["eta_hat"])
+        law = ca.Function("dobc_law", args, [u_raw], names, ["u_raw"])
     for a in (K, L_):
         a.flags.writeable = False
     return Controller(
         design=dob, eso=eso, L=L_, K=K, Ts=T, method=method, u_min=lo, u_max=hi,
-        discrete=disc, step=step, estimate=estimate, rhs=rhs, output=output,
+        discrete=disc, step=step, estimate=estimate, law=law, rhs=eso.rhs_function(L_),
+        output=output,
     )
 
 
@@ -207,7 +228,7 @@ def controller(
 
 
 @dataclass(frozen=True, eq=False)
-class PredictorController:
+class PredictorController(SampledController):
     """A sampled ESO + DOBP controller for the input-delay model (5.1) (thesis Sec. 5.3-5.4).
 
     Every sample t_k it forms the ESO estimate eta_hat_k of (5.14a), fed the delayed input
@@ -271,9 +292,9 @@ class PredictorController:
     law: ca.Function
 
     @property
-    def state_size(self) -> int:
-        """Size of the carried state ``eta`` of ``step`` (= l + d m)."""
-        return self.eso.l + self.delay_samples * self.eso.m
+    def model(self) -> DisturbedModel:
+        """The input-delay model (5.1) of the predictor (its ``delay`` is h)."""
+        return self.predictor.model
 
     def initial_state(
         self,
@@ -307,6 +328,126 @@ class PredictorController:
         zeta = e0 - dd.Gamma_u @ hist[0] - dd.Gamma_2 @ yv
         return np.concatenate([zeta, hist[:d].reshape(-1)])
 
+    @property
+    def _z_text(self) -> str:
+        return ("x_hat(t_k + Dt)" if self.K.shape[1] == self.eso.n
+                else "[x_hat; w_hat_r](t_k + Dt)")
+
+    def describe(self) -> Description:
+        """The step in words, for the generated C's header and README."""
+        d = self.discrete
+        r, Ts, meth = self.eso.r, f"{d.Ts:.17g}", d.method.upper()
+        dl, N, l, m = self.delay_samples, self.horizon_samples, self.eso.l, self.eso.m
+        h, Dt = f"{self.predictor.delay:.17g}", f"{self.predictor.horizon:.17g}"
+        z = self._z_text
+        return Description(
+            title="ESO + DOBP predictor-based controller",
+            summary=(
+                f"Controller for an input delay h = {h} ({dl} samples): high-order ESO (5.14a)",
+                f"with r = {r}, fed u(t - h), sampled at Ts = {Ts} ({meth} hold on y); the DOBP",
+                "prediction (5.14b)/(5.16) x_hat(t_k + Dt) = Psi(Dt) eta_hat + sum_j Gamma_u,j",
+                f"u_(k-d+j), Dt = {Dt} ({N} samples, Thm 5.2.1), and the law",
+                f"u = clamp(K {z}, u_min, u_max) (5.19).",
+                f"Carried state eta = [zeta ({l}); u_(k-1-d), ..., u_(k-2) ({dl} x {m}, oldest",
+                "first)]: the causal ESO state, then the past inputs the delay still holds.",
+            ),
+            steps=(
+                "1. estimate  `eta_hat = zeta + Gamma_u u_(k-1-d) + Gamma_2 y_k`  (high-order "
+                "ESO (5.14a)",
+                f"   fed the delayed input; exact {meth} discretization; "
+                f"`eta_hat = [x_hat; w_hat; w_hat'; ...]`, r = {r}),",
+                "2. predict   `x_hat(t_k + Dt) = Psi(Dt) eta_hat + sum_j Gamma_u,j u_(k-d+j)`, "
+                f"j = 0..{N - 1}",
+                f"   (DOBP (5.14b)/(5.16), Dt = {Dt}, input delay h = {h} = {dl} samples),",
+                f"3. control   `u_k = clamp(K {z}, u_min, u_max)`  (FSA law (5.19)),",
+                f"   limits: {self.limits_text()},",
+                "4. propagate `zeta = Phi eta_hat + (Gamma_1 - Gamma_2) y_k`, shift the input "
+                "buffer",
+                "   (drop u_(k-1-d), append u_prev), remember `u_prev = u_k`.",
+                "",
+                f"The carried state is `eta = [zeta ({l}); u_(k-1-d), ..., u_(k-2)]` ({dl} "
+                f"inputs of {m},",
+                "oldest first): `Controller.initial_state(eta_hat0, u_history=...)` builds it.",
+            ),
+            state=(f"size of the carried state eta: ESO state (l = {l}) + {dl} past inputs of "
+                   f"{m} (h / Ts)"),
+            headline=(f"DOBP (Thm 5.2.1): Dt = h = {self.predictor.horizon:g} ({dl} samples), "
+                      f"law {self._law_name!r}: u = {_fmt(self.K)} on the prediction"),
+            notes=self._report_notes(),
+            facts={"predictor": self._facts()},
+        )
+
+    @property
+    def _law_name(self) -> str:
+        return "state" if self.K.shape[1] == self.eso.n else "dobc"
+
+    def _facts(self) -> dict[str, object]:
+        P = self.predictor
+        return {"reference": "Thm 5.2.1; ESO (5.14a), DOBP (5.14b)/(5.16), law on the prediction",
+                "delay": P.delay, "horizon": P.horizon, "delay_samples": self.delay_samples,
+                "horizon_samples": self.horizon_samples, "law": self._law_name, "K": self.K,
+                "Psi": P.Psi, "mu": P.mu, "state_size": self.state_size,
+                "closed_loop": "delayed design model (5.1), exact ZOH of u, shift register of "
+                               "d inputs; state [x; eta; u_(k-d) .. u_(k-1)]"}
+
+    def _report_notes(self) -> tuple[str, ...]:
+        P = self.predictor
+        law = ("u_k = [Kx, Kv Phi] [x_hat; w_hat_r](t_k + Dt): the DOBC gain of Thm 3.3.1 on "
+               "the prediction, the disturbance estimate carried Dt ahead by the ESO model "
+               "(3.18)" if self._law_name == "dobc" else
+               "u_k = Kx x_hat(t_k + Dt): state feedback on the prediction (FSA form, 5.19)")
+        return (
+            "## Predictor (Thm 5.2.1)",
+            "",
+            f"Input delay h = {P.delay:g} ({self.delay_samples} samples of Ts = {self.Ts:g}); "
+            f"DOBP (5.14b)/(5.16) with horizon Dt = {'h = ' * (P.horizon == P.delay)}"
+            f"{P.horizon:g}; the ESO (5.14a) is fed u(t - h).",
+            f"Law (`design.law = \"{self._law_name}\"`): {law}; applied gain K = "
+            f"{_fmt(self.K)}.",
+            f"Psi(Dt) = [Phi(Dt), Gamma_w(Dt)] = {_fmt(P.Psi)}; mu of (5.13) = {P.mu:.6g}.",
+            "The spectral radius under Certificates is that of the sampled loop of the delayed "
+            "design model (5.1) (exact ZOH of u, the delay as a shift register of the plant's "
+            "own) with this controller step (limits inactive): `controller.sampled_loop()`.",
+            "",
+        )
+
+    def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
+                       eps: float) -> tuple[np.ndarray, np.ndarray]:
+        """First-order round-off bound of the ESO + DOBP step along a trace (see
+        :func:`dobsym.roundoff_bound`).
+
+        The ESO part as for :class:`Controller` with the delayed input v_k = u_{k-1-d} in place
+        of u_prev; the input buffer only copies (rounded) inputs; the prediction
+        x_pred = Psi eta_hat + sum_j G_j u_j is a sum of l + N m products, to which the
+        propagated estimate error adds |Psi| |e_hat|, and u = clamp(K z) one more sum.
+        """
+        P, N, Ts = self.predictor, self.horizon_samples, self.Ts
+        l, m, n, D = self.eso.l, self.eso.m, self.eso.n, self.delay_samples
+        window = np.concatenate([eta[:, l:].reshape(-1, D, m), u_prev[:, None, :]],
+                                axis=1)  # (T, d + 1, m): u_{k-1-d}, ..., u_{k-1}
+        E, d1, eta_hat = eso_roundoff_bound(self.discrete, eta[:, :l], y, window[:, 0], eps,
+                                            v_rounded=True)
+        e_hat = E + d1.max(axis=0)  # bound on the error of eta_hat (l,)
+        aPsi = np.abs(P.Psi)
+        G = P.input_gains(Ts)  # (N, n, m)
+        aG = np.abs(G)
+        U = window[:, 1 : N + 1]  # (T, N, m)
+        mag_x = np.abs(eta_hat) @ aPsi.T + np.einsum("jnm,tjm->tn", aG, np.abs(U))
+        e_x = aPsi @ e_hat + gamma_k(l + N * m + 2, eps) * mag_x.max(axis=0) \
+            + eps * np.einsum("jnm,jm->n", aG, np.abs(U).max(axis=0))
+        x_pred = eta_hat @ P.Psi.T + np.einsum("jnm,tjm->tn", G, U)
+        if self.K.shape[1] == n:
+            e_z, z = e_x, x_pred
+        else:
+            ahead = expm(self.eso.A[n:, n:] * P.horizon)
+            e_z = np.concatenate([e_x, np.abs(ahead) @ e_hat[n:]
+                                  + gamma_k(l - n + 2, eps) * (np.abs(eta_hat[:, n:])
+                                                               @ np.abs(ahead).T).max(axis=0)])
+            z = np.hstack([x_pred, eta_hat[:, n:] @ ahead.T])
+        du = self.law_roundoff(z, e_z, eps)
+        be_buf = np.tile(eps * np.abs(u_prev).max(axis=0), D)
+        return du, np.concatenate([E, be_buf])
+
 
 def predictor_controller(
     predictor: DOBP,
@@ -328,7 +469,7 @@ def predictor_controller(
         ``predictor.r`` must equal ``eso.r``.
     eso : ESO
         The high-order ESO of the same model.
-    L : array_like (l, p)
+    L : array_like (l, p) or ObserverGain
         Observer gain (e.g. :data:`dobsym.examples.delayed_oscillator.SEC54_L`).
     K : array_like (m, n) or (m, l)
         Feedback on x_hat(t + Dt) (FSA, 5.19: ``-[[45, 18]]`` in Sec. 5.4), or [Kx, Kw] on
@@ -348,22 +489,16 @@ def predictor_controller(
 
     Raises
     ------
-    ValueError
+    ModelError
         Dt or h not a whole number of samples ("inconsistent delay"), Dt > h, gains of the
-        wrong shape, a DOBP that does not match the ESO, bad options.
+        wrong shape, a DOBP that does not match the ESO.
+    OptionError
+        A bad ``method``.
     """
     check_instance("predictor", predictor, DOBP)
     check_instance("eso", eso, ESO)
-    pm = predictor.model
-    em = eso.model
-    if (predictor.r != eso.r or pm.n != em.n or pm.q != em.q or pm.m != em.m
-            or not all(np.array_equal(getattr(pm, a), getattr(em, a))
-                       for a in ("A", "Bu", "Bw"))):
-        raise ModelError(
-            f"the DOBP (r = {predictor.r}, n = {pm.n}, q = {pm.q}) does not match the ESO "
-            f"(r = {eso.r}, n = {em.n}, q = {em.q}): build both from the same model and r"
-        )
-    l, m, p, n = eso.l, eso.m, eso.p, eso.n
+    _check_same_model(predictor, eso)
+    l, m, n = eso.l, eso.m, eso.n
     L_ = _check_gain(eso, L)
     check_choice("method", method, ("zoh", "foh"))
     T = check_positive("Ts", Ts)
@@ -380,36 +515,57 @@ def predictor_controller(
             f"K must have n = {n} columns (u = K x_hat(t + Dt), 5.19) or l = {l} columns "
             f"([Kx, Kw] on [x_hat; w_hat_r](t + Dt)); got shape {K_.shape}"
         )
-    lo, hi = _limits(u_min, u_max, m)
-    disc = discretize(eso, L_, T, method)
+    lo, hi = limits(u_min, u_max, m)
+    disc = eso.discretize(L_, T, method=method)
+    fns = _predictor_functions(predictor, eso, disc, K_, T, N, d, lo, hi)
+    for a in (K_, L_):
+        a.flags.writeable = False
+    return PredictorController(
+        predictor=predictor, eso=eso, L=L_, K=K_, Ts=T, method=method, u_min=lo, u_max=hi,
+        delay_samples=d, horizon_samples=N, discrete=disc, **fns,
+    )
+
+
+def _check_same_model(predictor: DOBP, eso: ESO) -> None:
+    pm, em = predictor.model, eso.model
+    if (predictor.r != eso.r or pm.n != em.n or pm.q != em.q or pm.m != em.m
+            or not all(np.array_equal(getattr(pm, a), getattr(em, a))
+                       for a in ("A", "Bu", "Bw"))):
+        raise ModelError(
+            f"the DOBP (r = {predictor.r}, n = {pm.n}, q = {pm.q}) does not match the ESO "
+            f"(r = {eso.r}, n = {em.n}, q = {em.q}): build both from the same model and r"
+        )
+
+
+def _predictor_functions(predictor: DOBP, eso: ESO, disc: DiscreteObserver, K: np.ndarray,
+                         T: float, N: int, d: int, lo: np.ndarray | None,
+                         hi: np.ndarray | None) -> dict[str, ca.Function]:
+    """The SX Functions step, estimate, predict and law of the ESO + DOBP controller."""
+    l, m, p, n = eso.l, eso.m, eso.p, eso.n
     obs = disc.step_function()
     pred = predictor.function(T)
-
     eta = ca.SX.sym("eta", l + d * m)
     y = ca.SX.sym("y", p)
     u_prev = ca.SX.sym("u_prev", m)
     window = ca.horzcat(ca.reshape(eta[l:], m, d), u_prev)  # column j: u_{k-1-d+j}
     zeta_next, eta_hat = obs(eta[:l], y, window[:, 0])
     x_pred = pred(eta_hat, window[:, 1 : N + 1].T)
-    if K_.shape[1] == n:
+    if K.shape[1] == n:
         z = x_pred
     else:
-        import scipy.linalg
-
-        ahead = scipy.linalg.expm(eso.A[n:, n:] * predictor.horizon)  # e^{Upsilon Dt}
+        ahead = expm(eso.A[n:, n:] * predictor.horizon)  # e^{Upsilon Dt}
         z = ca.vertcat(x_pred, ca.mtimes(ca.DM(ahead), eta_hat[n:]))
-    u_raw = ca.mtimes(ca.DM(K_), z)
-    u = _clamp(u_raw, lo, hi)
+    u_raw = ca.mtimes(ca.DM(K), z)
     eta_next = ca.vertcat(zeta_next, ca.vec(window[:, 1:]))
     args, names = [eta, y, u_prev], ["eta", "y", "u_prev"]
-    step = ca.Function("dobp_step", args, [eta_next, u], names, ["eta_next", "u"])
-    estimate = ca.Function("dobp_estimate", args, [eta_hat], names, ["eta_hat"])
-    predict = ca.Function("dobp_prediction", args, [x_pred], names, ["x_pred"])
-    law = ca.Function("dobp_law", args, [u_raw], names, ["u_raw"])
-    for a in (K_, L_):
-        a.flags.writeable = False
-    return PredictorController(
-        predictor=predictor, eso=eso, L=L_, K=K_, Ts=T, method=method, u_min=lo, u_max=hi,
-        delay_samples=d, horizon_samples=N, discrete=disc, step=step, estimate=estimate,
-        predict=predict, law=law,
-    )
+    return {
+        "step": ca.Function("dobp_step", args, [eta_next, clamp(u_raw, lo, hi)], names,
+                            ["eta_next", "u"]),
+        "estimate": ca.Function("dobp_estimate", args, [eta_hat], names, ["eta_hat"]),
+        "predict": ca.Function("dobp_prediction", args, [x_pred], names, ["x_pred"]),
+        "law": ca.Function("dobp_law", args, [u_raw], names, ["u_raw"]),
+    }
+
+
+def _fmt(a: np.ndarray) -> str:
+    return "[" + "; ".join(", ".join(f"{v:.6g}" for v in row) for row in np.atleast_2d(a)) + "]"

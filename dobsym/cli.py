@@ -19,10 +19,14 @@ import importlib
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-__all__ = ["main", "REPRODUCERS"]
+if TYPE_CHECKING:
+    from .design_schema import DesignSpec
+
+__all__ = ["main", "REPRODUCERS", "builtin_maglev", "cli_design"]
 
 #: name -> "module:function" of a study's ``reproduce(out_dir: Path, progress) -> str`` (the
 #: function writes its outputs into ``out_dir`` and returns the text table it printed).
@@ -163,6 +167,79 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# thesis Sec. 3.5.3: the ESO gain of the MAGLEV study (poles approximately at s = -20)
+_MAGLEV_L = [
+    [75.98, -634.9, 9.207e-4], [-1.96, 80.75, 1308], [0.001644, -0.9928, 80.7],
+    [2464, -0.1201, 0.05615], [0.1273, 2464, -0.8936], [0.09981, 0.5729, 2461],
+    [33670, -2.195, 1.155], [2.875, 33680, -15.43], [2.044, 14.36, 33620],
+    [1.739e05, -13.21, 8.021], [21.61, 1.74e05, -86.04], [14.13, 117, 1.735e05],
+]
+
+
+def builtin_maglev() -> DesignSpec:
+    """The embedded default: MAGLEV of Sec. 3.5 (gamma = 0.1, R = 1, r = 2), the ESO gain of
+    Sec. 3.5.3, sampled at 1 kHz (ZOH)."""
+    from .design_schema import DesignSpec
+    from .examples import maglev
+
+    return DesignSpec(name="maglev", source="built-in MAGLEV (thesis Sec. 3.5)",
+                      model=maglev().model, gamma=0.1, R=np.eye(1), r=2,
+                      observer={"L": np.array(_MAGLEV_L)}, Ts=1e-3, method="zoh", u_min=None,
+                      u_max=None, precision="double",
+                      description="MAGLEV, thesis Sec. 3.5 (Table 3.1, model (3.23))")
+
+
+def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
+               force: bool = False, stdout: Any = None, stderr: Any = None) -> int:
+    """Body of ``dobsym design [MODEL.toml] --out DIR``; returns the exit status.
+
+    2: a bad model file (the message names the key), a violated design assumption, or an
+    existing output folder without ``--force``; 1: the C build or its verification failed.
+    """
+    from .design_job import run_design
+    from .design_schema import ModelFileError, load_design_file
+    from .errors import CBuildError, DesignError, SolverError
+
+    out = stdout if stdout is not None else sys.stdout
+    err = stderr if stderr is not None else sys.stderr
+
+    def say(stream: Any, text: str) -> None:
+        stream.write(text + "\n")
+
+    try:
+        spec = builtin_maglev() if model_file is None else load_design_file(model_file)
+        res = run_design(spec, out_dir, verify=verify, force=force)
+    except ModelFileError as exc:
+        say(err, f"dobsym design: {model_file}: {exc}")
+        return 2
+    except (DesignError, FileExistsError, ValueError) as exc:
+        say(err, f"dobsym design: {exc}")
+        return 2
+    except (CBuildError, SolverError) as exc:
+        say(err, f"dobsym design: {exc}")
+        return 1
+    d = res.design
+    say(out, f"{spec.name}: {spec.source}")
+    say(out, f"  Kx = {_fmt(d.Kx)}")
+    for i, k in enumerate(d.Kw):
+        say(out, f"  K_w,{i} = {_fmt(k)}")
+    headline = res.controller.describe().headline
+    if headline:
+        say(out, f"  {headline}")
+    say(out, f"  observer poles: max Re = {np.max(res.observer_poles.real):.6g}; sampled closed "
+          f"loop spectral radius = {res.spectral_radius:.8f}")
+    if res.verification is not None:
+        v = res.verification
+        say(out, f"  C verified over {v.steps} steps: max relative difference "
+              f"{v.max_rel_diff:.3g} (tolerance {v.tolerance_rel:.3g})")
+    say(out, f"  wrote {res.out_dir}/ (design.json, report.md, response.png, poles.png, c/)")
+    return 0
+
+
+def _fmt(a: np.ndarray) -> str:
+    return "[" + "; ".join(", ".join(f"{v:.6g}" for v in row) for row in np.atleast_2d(a)) + "]"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``dobsym`` console command."""
     parser = argparse.ArgumentParser(prog="dobsym", description=__doc__.split("\n\n")[0])
@@ -185,8 +262,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "reproduce":
         return _cmd_reproduce(args)
     if args.command == "design":
-        from .design_file import cli_design
-
         return cli_design(args.model, args.out, verify=args.verify, force=args.force)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return 2

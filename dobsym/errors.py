@@ -15,8 +15,9 @@ error                       raised for                                          
                             not an ESO, not callable, ...)
 :class:`DesignError`        a violated design assumption: not stabilizable, not    ValueError
                             observable, LMI infeasible, an unstable sampled loop
-:class:`SolverError`        a numerical solver (IPOPT, Clarabel, an integrator,    RuntimeError
-                            the C compiler) failed; ``status`` carries its status
+:class:`SolverError`        a numerical solver (IPOPT, Clarabel, an integrator)    RuntimeError
+                            failed; ``status`` carries its status
+:class:`CBuildError`        building or running the generated C failed             RuntimeError
 ==========================  =====================================================  ==============
 
 A message names the argument and the problem: ``"Bw must have 3 rows (n = 3); got shape (2, 1)"``.
@@ -24,8 +25,8 @@ A message names the argument and the problem: ``"Bw must have 3 rows (n = 3); go
 
 from __future__ import annotations
 
-__all__ = ["ArgumentTypeError", "DesignError", "DobsymError", "ModelError", "OptionError",
-           "SolverError"]
+__all__ = ["ArgumentTypeError", "CBuildError", "DesignError", "DobsymError", "ModelError",
+           "OptionError", "SolverError"]
 
 
 class DobsymError(Exception):
@@ -54,3 +55,13 @@ class SolverError(DobsymError, RuntimeError):
     def __init__(self, message: str, status: object = None) -> None:
         super().__init__(message)
         self.status = status
+
+
+class CBuildError(DobsymError, RuntimeError):
+    """Building or running the generated C failed; ``status`` is the exit status, ``log`` the
+    compiler/program output."""
+
+    def __init__(self, message: str, status: object = None, log: str = "") -> None:
+        super().__init__(message)
+        self.status = status
+        self.log = log

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import dobsym
-from dobsym import codegen
+from dobsym import codegen, verify
 from dobsym.examples.glucose import GLUCOSE_MEALS, meal_appearance
 from dobsym.observer import ESO
 
@@ -46,14 +46,14 @@ def glucose_ctrl(glucose_case, glucose_design):
 @pytest.fixture(scope="module")
 def glucose_trace(glucose_ctrl):
     meals = [(day * 1440 + t, g) for day in range(4) for t, g in GLUCOSE_MEALS]
-    return codegen.record_trace(glucose_ctrl, 1000,
+    return verify.record_trace(glucose_ctrl, 1000,
                                 disturbance=lambda t: [meal_appearance(t, meals)])
 
 
 @pytest.fixture(scope="module")
 def maglev_pkg(maglev_ctrl, tmp_path_factory):
     pkg = dobsym.generate_c(maglev_ctrl, tmp_path_factory.mktemp("maglev"), name="maglev")
-    codegen._make(pkg, "all", cflags=codegen.STRICT_CFLAGS, cc="gcc", make="make")
+    verify._make(pkg, "all", cflags=codegen.STRICT_CFLAGS, cc="gcc", make="make")
     return pkg
 
 
@@ -129,7 +129,7 @@ def test_no_heap_no_static_mutable_state(maglev_pkg):
     for f in ("maglev.c", "maglev_casadi.c"):
         text = (maglev_pkg.out_dir / f).read_text()
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", text), f
-    codegen._make(maglev_pkg, "lib", cflags=codegen.STRICT_CFLAGS, cc="gcc", make="make")
+    verify._make(maglev_pkg, "lib", cflags=codegen.STRICT_CFLAGS, cc="gcc", make="make")
     nm = subprocess.run(["nm", str(maglev_pkg.out_dir / "maglev.o")], capture_output=True,
                         text=True, check=True).stdout
     kinds = {line.split()[-2] for line in nm.splitlines() if len(line.split()) >= 2}
@@ -169,7 +169,7 @@ def test_harness_with_asan_ubsan_zero_errors(glucose_ctrl, glucose_trace, tmp_pa
     pkg = dobsym.generate_c(glucose_ctrl, tmp_path, name="glucose")
     y = np.array(glucose_trace.y)
     y[[100, 101]] = [[np.inf], [np.nan]]
-    run = codegen.run_c(pkg, y, cflags=flags)  # any sanitizer report aborts -> CBuildError
+    run = verify.run_c(pkg, y, cflags=flags)  # any sanitizer report aborts -> CBuildError
     assert run.rc.tolist().count(1) == 2 and len(run.rc) == 1000
 
 
@@ -197,13 +197,13 @@ def _expected_with_faults(ctrl, y, u_applied=None):
 
 @pytest.mark.parametrize("precision", ["double", "float"])
 def test_nonfinite_measurement_keeps_state_and_holds_u(maglev_ctrl, tmp_path, precision):
-    tr = codegen.record_trace(maglev_ctrl, 60)
+    tr = verify.record_trace(maglev_ctrl, 60)
     y = np.array(tr.y)
     y[20, 1] = np.nan
     y[21, 0] = np.inf
     y[40, 2] = -np.inf
     pkg = dobsym.generate_c(maglev_ctrl, tmp_path, name="maglev", precision=precision)
-    run = codegen.run_c(pkg, y)
+    run = verify.run_c(pkg, y)
     rc, u, eta = _expected_with_faults(maglev_ctrl, y)
     np.testing.assert_array_equal(run.rc, rc)
     assert rc.tolist().count(1) == 3
@@ -219,11 +219,11 @@ def test_nonfinite_measurement_keeps_state_and_holds_u(maglev_ctrl, tmp_path, pr
 
 
 def test_nonfinite_applied_input_is_refused(maglev_ctrl, tmp_path):
-    tr = codegen.record_trace(maglev_ctrl, 30)
+    tr = verify.record_trace(maglev_ctrl, 30)
     ua = np.array(tr.u_prev)
     ua[10] = np.nan
     pkg = dobsym.generate_c(maglev_ctrl, tmp_path, name="maglev")
-    run = codegen.run_c(pkg, tr.y, u_applied=ua)
+    run = verify.run_c(pkg, tr.y, u_applied=ua)
     rc, u, eta = _expected_with_faults(maglev_ctrl, tr.y, ua)
     assert np.all(run.rc == 0)
     np.testing.assert_allclose(run.u, u, rtol=1e-12, atol=1e-12 * np.abs(u).max())
@@ -249,7 +249,7 @@ def test_random_systems_agree_within_bound(seed, r, precision, tmp_path):
     L = scipy.signal.place_poles(eso.A.T, eso.C.T, poles).gain_matrix.T
     K = rng.normal(size=(1, eso.l))
     ctrl = dobsym.controller(K, eso, L, Ts=0.05, u_min=-2.0, u_max=2.0)
-    trace = codegen.record_trace(ctrl, 200, x0=rng.normal(size=n))
+    trace = verify.record_trace(ctrl, 200, x0=rng.normal(size=n))
     v = dobsym.verify_c(ctrl, tmp_path / f"s{seed}{r}{precision}", trace=trace,
                         precision=precision, name="rnd")
     assert v.passed
@@ -273,15 +273,15 @@ def test_bad_inputs(maglev_ctrl, maglev_case, maglev_design, tmp_path):
     with pytest.raises(ValueError, match="precision must be one of 'double', 'float'"):
         dobsym.generate_c(maglev_ctrl, tmp_path, precision="half")
     with pytest.raises(ValueError, match="steps must be a non-negative integer"):
-        codegen.record_trace(maglev_ctrl, 2.5)
-    tr = codegen.record_trace(maglev_ctrl, 5)
-    bad = codegen.ClosedLoopTrace(**{**tr.__dict__, "y": np.full_like(tr.y, np.nan)})
+        verify.record_trace(maglev_ctrl, 2.5)
+    tr = verify.record_trace(maglev_ctrl, 5)
+    bad = verify.ClosedLoopTrace(**{**tr.__dict__, "y": np.full_like(tr.y, np.nan)})
     with pytest.raises(ValueError, match="the trace must be finite"):
         dobsym.verify_c(maglev_ctrl, tmp_path, trace=bad)
     pkg = dobsym.generate_c(maglev_ctrl, tmp_path, name="maglev")
     with pytest.raises(ValueError, match="y must have 3 columns"):
-        codegen.run_c(pkg, np.zeros((4, 2)))
-    with pytest.raises(codegen.CBuildError, match="was not found"):
+        verify.run_c(pkg, np.zeros((4, 2)))
+    with pytest.raises(dobsym.CBuildError, match="was not found"):
         dobsym.verify_c(maglev_ctrl, tmp_path, steps=3, cc="no-such-compiler-xyz")
-    with pytest.raises(codegen.CBuildError, match="failed"):
-        codegen.run_c(pkg, np.zeros((2, 3)), cflags="-std=c99 -fno-such-option-xyz")
+    with pytest.raises(dobsym.CBuildError, match="failed"):
+        verify.run_c(pkg, np.zeros((2, 3)), cflags="-std=c99 -fno-such-option-xyz")

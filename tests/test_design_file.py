@@ -1,4 +1,5 @@
-"""Tests of ``dobsym design MODEL.toml`` (dobsym.design_file) on the example files in codegen/."""
+"""Tests of ``dobsym design MODEL.toml`` (dobsym.design_schema, dobsym.design_job) on the
+example files in codegen/."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import scipy.linalg
 
 import dobsym
 from dobsym.cli import main
-from dobsym.design_file import ModelFileError, load_design_file, parse_design
+from dobsym.design_schema import ModelFileError, load_design_file, parse_design
 from dobsym.examples.delayed_oscillator import SEC54_L
 from dobsym.model import DisturbedModel
 from dobsym.observer import ESO
@@ -342,10 +343,8 @@ def test_delayed_oscillator_file_designs_a_predictor_controller_and_verifies_c(t
 def test_predictor_loop_radius_matches_a_simulation(method, law):
     # the stability check's matrix against the growth of the simulated loop, on both sides of
     # 1 (ZOH on y: unstable with this ESO, the reason the example file uses FOH)
-    from dobsym.design_delay import predictor_closed_loop
-
     ctrl = _osc_controller(method, law)
-    rho = float(np.max(np.abs(np.linalg.eigvals(predictor_closed_loop(ctrl)))))
+    rho = float(np.max(np.abs(np.linalg.eigvals(ctrl.sampled_loop().matrix))))
     sim = _growth_rate(ctrl)
     print(f"\n{method}/{law}: spectral radius {rho:.6f}, simulated growth {sim:.6f}")
     assert abs(sim - rho) < 1e-3

@@ -11,7 +11,7 @@ import pytest
 import scipy.linalg
 
 import dobsym
-from dobsym import codegen
+from dobsym import codegen, verify
 from dobsym.examples.delayed_oscillator import SEC54_L
 from dobsym.observer import ESO
 
@@ -302,11 +302,11 @@ def test_float_build_within_reported_bound(sampled_ctrl, tmp_path):
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind")
 def test_generated_c_under_valgrind(sampled_ctrl, tmp_path):
     c = sampled_ctrl
-    tr = codegen.record_trace(c, 1000)
+    tr = verify.record_trace(c, 1000)
     pkg = dobsym.generate_c(c, tmp_path, name="dobp_vg")
     y = np.array(tr.y)
     y[400] = np.nan  # the error path runs too
-    run = codegen.run_c(pkg, y, u_applied=tr.u_prev, eta0=tr.eta[0], u_prev0=tr.u_prev[0],
+    run = verify.run_c(pkg, y, u_applied=tr.u_prev, eta0=tr.eta[0], u_prev0=tr.u_prev[0],
                         cflags="-std=c99 -Wall -Wextra -pedantic -Werror -O0 -g",
                         wrapper=("valgrind", "--error-exitcode=99", "--leak-check=full",
                                  "--errors-for-leak-kinds=all"))
@@ -314,7 +314,7 @@ def test_generated_c_under_valgrind(sampled_ctrl, tmp_path):
     # the state is kept at the faulty sample: the buffer does not shift either
     np.testing.assert_array_equal(run.eta[400], run.eta[399])
     np.testing.assert_allclose(run.u[:400], tr.u[:400], rtol=1e-12, atol=1e-15)
-    codegen._make(pkg, "all", cflags=codegen.STRICT_CFLAGS, cc="gcc", make="make")
+    verify._make(pkg, "all", cflags=codegen.STRICT_CFLAGS, cc="gcc", make="make")
     proc = subprocess.run(["valgrind", "--error-exitcode=99", "--leak-check=full",
                            str(pkg.out_dir / "dobp_vg_example")], input="0 0\n0.1 0.2\nnan 0\n",
                           capture_output=True, text=True, timeout=120)

@@ -1,0 +1,310 @@
+"""The one interface of dobsym's sampled controllers, and what every kind shares.
+
+:class:`SampledController` is what the simulator, the C generator, the verification and the
+design job see of a controller: ``Ts``, ``state_size``, ``delay_samples``, the CasADi Functions
+``step`` / ``estimate`` / ``law`` (one signature ``(eta, y, u_prev)``), ``initial_state``,
+``describe()`` for generated documentation, ``sampled_loop()`` for the stability certificate of
+the sampled loop with the design model, and ``roundoff_bound`` for the float build of the C.
+None of them tells the kinds apart.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ._linalg import zoh
+from ._validation import as_vector, check_instance
+from .errors import ModelError
+from .model import DisturbedModel
+from .observer import ESO, DiscreteObserver
+
+__all__ = ["Description", "SampledController", "SampledLoop", "check_controller", "clamp",
+           "limits"]
+
+
+def clamp(u: ca.SX, lo: np.ndarray | None, hi: np.ndarray | None) -> ca.SX:
+    """u clamped to [lo, hi] entrywise (no bound where None)."""
+    if lo is not None:
+        u = ca.fmax(u, ca.DM(lo))
+    if hi is not None:
+        u = ca.fmin(u, ca.DM(hi))
+    return u
+
+
+def limits(
+    u_min: ArrayLike | None, u_max: ArrayLike | None, m: int, *, names: tuple[str, str] =
+    ("u_min", "u_max"),
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Validated input limits (scalars broadcast to m entries); lower must not exceed upper."""
+    out: list[np.ndarray | None] = []
+    for name, v in zip(names, (u_min, u_max), strict=True):
+        if v is None:
+            out.append(None)
+            continue
+        try:
+            b = np.broadcast_to(np.asarray(v, dtype=float), (m,))
+        except (TypeError, ValueError):
+            raise ModelError(f"{name} must be a number or a vector of m = {m} numbers; got "
+                             f"{v!r:.60}") from None
+        out.append(as_vector(name, b, size=m))
+    lo, hi = out
+    if lo is not None and hi is not None and np.any(lo > hi):
+        raise ModelError(f"{names[0]} must not exceed {names[1]}; got {names[0]} = {lo}, "
+                         f"{names[1]} = {hi}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Description:
+    """A sampled controller in words, for generated documentation and reports.
+
+    ``summary``: lines of the generated C's header comment; ``steps``: the numbered steps of
+    its README; ``state``: what the carried state holds; ``headline``: one line for a console
+    summary (empty when the title says it all); ``notes``: Markdown lines of a report section
+    on what is particular to this kind; ``facts``: JSON-able data of that section, by name.
+    """
+
+    title: str
+    summary: tuple[str, ...]
+    steps: tuple[str, ...]
+    state: str
+    headline: str = ""
+    notes: tuple[str, ...] = ()
+    facts: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class SampledLoop:
+    """The sampled closed loop of the design model with a controller step (limits inactive).
+
+    ``matrix`` maps the loop state ``[x_k; eta_k; u_{k-D}; ...; u_{k-1}]`` (plant state, the
+    controller's carried state, the last D = max(d, 1) inputs, d the plant's input delay in
+    samples) to its next value, the plant discretized exactly with its input held (ZOH).
+    ``spectral_radius`` < 1: the loop is stable. ``slowest`` is the eigenvalue of largest
+    modulus.
+    """
+
+    matrix: np.ndarray
+    eigenvalues: np.ndarray
+    spectral_radius: float
+    slowest: complex
+    plant_delay_samples: int
+
+    @property
+    def stable(self) -> bool:
+        return self.spectral_radius < 1.0
+
+
+def _linear_map(f: ca.Function, sizes: tuple[int, ...], out: int = 0) -> list[np.ndarray]:
+    """Jacobians of output ``out`` of ``f`` with respect to every input (that output is
+    linear in them; other outputs, e.g. a clamped u, may not be)."""
+    args = [ca.SX.sym(f"a{i}", s) for i, s in enumerate(sizes)]
+    o = f.call(args)[out]
+    return [np.array(ca.evalf(ca.jacobian(o, a)), dtype=float) for a in args]
+
+
+class SampledController:
+    """The interface shared by every sampled controller (:class:`~dobsym.Controller` built with
+    ``Ts``, :class:`~dobsym.PredictorController`).
+
+    Attributes (provided by each kind)
+    ----------------------------------
+    eso : ESO
+    L, K : ndarray
+        Observer gain and feedback gain.
+    Ts : float
+        Sample time (None only for a continuous-time :class:`~dobsym.Controller`, which is
+        not a sampled controller: ``sampled_parts`` refuses it).
+    method : str
+        Hold on y, ``"zoh"`` or ``"foh"``.
+    u_min, u_max : ndarray or None
+    discrete : DiscreteObserver
+    step : casadi.Function
+        ``(eta, y, u_prev) -> (eta_next, u)``.
+    estimate : casadi.Function
+        ``(eta, y, u_prev) -> eta_hat``, the ESO estimate [x_hat; w_hat_r] formed in ``step``.
+    law : casadi.Function
+        ``(eta, y, u_prev) -> u_raw``, the law before the limits.
+    delay_samples : int
+        Past inputs the carried state holds for an input delay it compensates (0 without).
+    """
+
+    eso: ESO
+    L: np.ndarray
+    K: np.ndarray
+    Ts: float | None
+    method: str
+    u_min: np.ndarray | None
+    u_max: np.ndarray | None
+    discrete: DiscreteObserver | None
+    step: ca.Function | None
+    estimate: ca.Function | None
+    law: ca.Function | None
+    delay_samples: int
+
+    @property
+    def model(self) -> DisturbedModel:
+        """The design model (its ``delay`` is the plant's input delay h)."""
+        return self.eso.model
+
+    @property
+    def state_size(self) -> int:
+        """Size of the carried state ``eta`` of ``step`` (l + delay_samples m)."""
+        return self.eso.l + self.delay_samples * self.eso.m
+
+    def initial_state(self, eta_hat0: ArrayLike | None = None, *, u_prev: ArrayLike | None = None,
+                      y0: ArrayLike | None = None) -> np.ndarray:  # pragma: no cover - abstract
+        """Carried state ``eta`` such that ``step`` forms the estimate ``eta_hat0`` at k = 0."""
+        raise NotImplementedError
+
+    def describe(self) -> Description:  # pragma: no cover - abstract
+        """The step in words, for generated documentation."""
+        raise NotImplementedError
+
+    def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
+                       eps: float) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+        """First-order bound on the round-off of ``step`` (unit roundoff ``eps``) along a
+        trace of carried states, samples and previous inputs: (bound on u, on eta_next)."""
+        raise NotImplementedError
+
+    def sampled_parts(self, what: str) -> tuple[ca.Function, DiscreteObserver, float]:
+        """``(step, discrete, Ts)``, or a ModelError naming ``what`` for a continuous-time
+        controller."""
+        step, d, Ts = self.step, self.discrete, self.Ts
+        if step is None or d is None or Ts is None:
+            raise ModelError(f"{what} needs a sampled controller: build it with "
+                             "dobsym.controller(..., Ts=...)")
+        return step, d, Ts
+
+    def limits_text(self) -> str:
+        return f"u_min = {_fmt_limits(self.u_min)}, u_max = {_fmt_limits(self.u_max)}"
+
+    def plant_delay_samples(self) -> int:
+        """The design model's input delay h in samples (ModelError if not a whole number)."""
+        Ts = self.sampled_parts("plant_delay_samples")[2]
+        h = self.model.delay
+        d = int(round(h / Ts))
+        if abs(d * Ts - h) > 1e-9 * max(Ts, h):
+            raise ModelError(f"the input delay h = {h:g} of the design model is not a whole "
+                             f"number of samples Ts = {Ts:g} ({h / Ts:.6g} samples)")
+        return d
+
+    def sampled_loop(self) -> SampledLoop:
+        """The sampled loop of the design model with this controller's step (limits inactive).
+
+        The plant (2.8)/(5.1) is discretized exactly with its input held over each period,
+        ``x_{k+1} = Ad x_k + Bd u_{k-d}`` (d the plant's input delay in samples; u_k itself
+        when d = 0), ``y_k = Cy x_k``, w = 0; the controller is linearized exactly (it is
+        linear before the clamp): ``eta_next`` from ``step``, ``u_k`` from ``law``. Its
+        spectral radius certifies the loop of the ESO, the law and (for a predictor) the DOBP
+        with the design model.
+        """
+        step, _, Ts = self.sampled_parts("sampled_loop")
+        law = self.law
+        if law is None:  # pragma: no cover - every sampled controller has a law
+            raise ModelError("sampled_loop needs the controller's law")
+        model = self.model
+        n, m, p, ns = model.n, model.m, model.p, self.state_size
+        d = self.plant_delay_samples()
+        D = max(d, 1)
+        Fe, Fy, Fu = _linear_map(step, (ns, p, m))  # eta_next
+        Ge, Gy, Gu = _linear_map(law, (ns, p, m))  # u before the clamp
+        Ad, Bd = zoh(model.A, model.Bu, Ts)
+        Cy = model.Cy
+        r0 = n + ns  # first row of the input register [u_{k-D}; ...; u_{k-1}]
+        size = r0 + D * m
+        last = np.zeros((m, D * m))  # picks u_{k-1} = u_prev out of the register
+        last[:, (D - 1) * m :] = np.eye(m)
+        M = np.zeros((size, size))
+        U = np.zeros((m, size))  # u_k as a row block of the loop state
+        U[:, :n], U[:, n:r0], U[:, r0:] = Gy @ Cy, Ge, Gu @ last
+        M[:n, :n] = Ad
+        if d == 0:
+            M[:n] += Bd @ U
+        else:
+            M[:n, r0 : r0 + m] += Bd  # u_{k-d}: the oldest entry of the register
+        M[n:r0, :n], M[n:r0, n:r0], M[n:r0, r0:] = Fy @ Cy, Fe, Fu @ last
+        M[r0 : size - m, r0 + m :] = np.eye((D - 1) * m)  # the register shifts ...
+        M[size - m :] = U  # ... and takes u_k
+        eigs = np.linalg.eigvals(M)
+        k = int(np.argmax(np.abs(eigs)))
+        return SampledLoop(matrix=M, eigenvalues=eigs, spectral_radius=float(np.abs(eigs[k])),
+                           slowest=complex(eigs[k]), plant_delay_samples=d)
+
+    def law_roundoff(self, z: np.ndarray, e_z: np.ndarray, eps: float) -> np.ndarray:
+        """Round-off bound of u = clamp(K z) given the bound ``e_z`` on z (entrywise, 1-D)."""
+        aK = np.abs(self.K)
+        du = aK @ e_z + gamma_k(self.K.shape[1] + 2, eps) * (np.abs(z) @ aK.T).max(axis=0)
+        for lim in (self.u_min, self.u_max):
+            if lim is not None:
+                du = du + eps * np.abs(lim)
+        return du
+
+
+def check_controller(controller: object, what: str, *,
+                     sampled: bool = True) -> SampledController:
+    """``controller`` as a :class:`SampledController` (ArgumentTypeError otherwise); with
+    ``sampled``, a ModelError naming ``what`` for a continuous-time controller."""
+    ctrl: SampledController = check_instance("controller", controller, SampledController,
+                                             what="dobsym Controller or PredictorController")
+    if sampled:
+        ctrl.sampled_parts(what)
+    return ctrl
+
+
+def _fmt_limits(v: np.ndarray | None) -> str:
+    return "none" if v is None else "[" + ", ".join(f"{x:.17g}" for x in v) + "]"
+
+
+# --- round-off bounds of the steps (Higham, Sec. 3.1) -------------------------------------------
+
+
+def gamma_k(k: int, eps: float) -> float:
+    return k * eps / (1 - k * eps)
+
+
+def _abs_power_sum(Phi: np.ndarray, *, max_terms: int = 1_000_000) -> np.ndarray:
+    """sum_{i >= 0} |Phi^i| (entrywise), to relative accuracy 1e-6; inf if Phi is not Schur."""
+    rho = float(max(abs(np.linalg.eigvals(Phi))))
+    if rho >= 1.0:
+        return np.full(Phi.shape, np.inf)
+    S = np.eye(Phi.shape[0])
+    P = np.eye(Phi.shape[0])
+    for _ in range(max_terms):
+        P = Phi @ P
+        a = np.abs(P)
+        S += a
+        if a.max() / (1 - rho) <= 1e-6 * S.max():
+            break
+    return S
+
+
+def eso_roundoff_bound(d: DiscreteObserver, zeta: np.ndarray, y: np.ndarray, v: np.ndarray,
+                       eps: float, *, v_rounded: bool) -> tuple[np.ndarray, np.ndarray,
+                                                                np.ndarray]:
+    """Round-off of the sampled ESO along a trace: ``(E, d1, eta_hat)``.
+
+    The estimate ``eta_hat = zeta + Gamma_u v + Gamma_2 y`` errs by ``d1`` (per sample) and the
+    propagated state by at most ``E``: with e_{k+1} = Phi (e_k + d1_k) + d2_k,
+    |e_k| <= sum_i |Phi^i| max_j (|Phi| |d1_j| + |d2_j|). ``v_rounded``: v is an input read
+    back from a buffer of the working type (rounded once more).
+    """
+    l = d.Phi.shape[0]
+    m, p = d.Gamma_u.shape[1], d.Gamma_1.shape[1]
+    Phi, Gu, G2 = d.Phi, d.Gamma_u, d.Gamma_2
+    Gy = d.Gamma_1 - d.Gamma_2
+    aPhi, aGu, aG2, aGy = (np.abs(M) for M in (Phi, Gu, G2, Gy))
+    eta_hat = zeta + v @ Gu.T + y @ G2.T
+    mag1 = np.abs(zeta) + np.abs(v) @ aGu.T + np.abs(y) @ aG2.T
+    d1 = gamma_k(1 + m + p + 2, eps) * mag1  # (N, l)
+    if v_rounded:
+        d1 = d1 + np.abs(v) @ aGu.T * eps
+    d2 = gamma_k(l + p + 2, eps) * (np.abs(eta_hat) @ aPhi.T + np.abs(y) @ aGy.T)
+    E = _abs_power_sum(Phi) @ (d1 @ aPhi.T + d2).max(axis=0)
+    return E, d1, eta_hat

@@ -1,0 +1,348 @@
+"""The model file of ``dobsym design MODEL.toml``: its format, parsing and validation.
+
+A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` package)::
+
+    name = "maglev"                      # C identifier of the package (default: file stem)
+
+    [model]                              # the disturbed model (2.8): x' = A x + Bu u + Bw w
+    A  = [[-4.76, -634.9, 0.0], ...]     # n x n
+    Bu = [[0.476], [0.0], [0.0]]         # n x m
+    Bw = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    Cy = [[1, 0, 0], ...]                # optional (identity): y = Cy x
+    Cz = [[1, 0, 0], ...]                # optional (identity): cost weight z = Cz x (2.9)
+    delay = 0.0                          # optional input delay h (5.1), a whole number of
+                                         # sampling.Ts; h > 0: the DOBP design below
+
+    [design]                             # Thm 3.3.1
+    gamma = 0.1
+    R = [[1.0]]                          # optional (identity)
+    r = 2                                # optional (0): derivatives of w fed forward
+    law = "dobc"                         # only with delay > 0: "dobc" or "state" (below)
+
+    [observer]                           # exactly one of L, poles, bandwidth, region
+    L = [[...], ...]                     # the l x p gain itself, or
+    poles = [-20, -21, [-19, 3], ...]    # l poles ([re, im] for a complex one), or
+    bandwidth = 20.0                     # all poles at -bandwidth (ESO.bandwidth), or
+    region = { disk = [0.0, 0.5] }       # LMI region of Lemma 3.4.1 (dobsym.lmi_observer_gain
+                                         # with K = [Kx, Kv Phi]); keys disk = [center, radius],
+                                         # half_plane = alpha (Re z < -alpha), sector_deg =
+                                         # half-angle; several keys intersect
+    delta = 5.0                          # with region: the decay rate of (3.20a) (default:
+                                         # searched)
+    structure = "full"                   # with poles: "full" or "decoupled" (ESO.place)
+
+    [sampling]
+    Ts = 0.001
+    method = "zoh"                       # or "foh" (hold on y)
+
+    [saturation]                         # optional, model (deviation) coordinates
+    u_min = [-100.0]
+    u_max = [100.0]
+
+    [codegen]                            # optional
+    precision = "double"                 # or "float"
+
+Every problem is a :class:`ModelFileError` naming the key (``model.Bw``, ``observer.poles``,
+``model.A[1][0]``) and the problem.
+
+Input delay (``model.delay = h > 0``): the controller (:mod:`dobsym.design_job`) is the
+sampled ESO (5.14a), fed u(t - h), + DOBP (5.14b)/(5.16) with horizon Dt = h (Thm 5.2.1,
+Sec. 5.3-5.4), :func:`dobsym.predictor_controller`. ``design.law = "dobc"`` (the default)
+applies the DOBC gain K = [Kx, Kv Phi] of Thm 3.3.1 to [x_hat; w_hat_r](t + h) (u(t) acts on
+the plant at t + h, so the law (3.10) is applied to the prediction); ``"state"`` applies Kx
+only, u = Kx x_hat(t + h) (the FSA form of (5.19)). An ``observer.region`` is then Lemma 3.4.1
+with K = Psi(Dt) = [Phi(Dt), Gamma_w(Dt)] in (3.20b) (Sec. 5.3). h must be a whole number of
+sample times. The stability check is the spectral radius of the sampled loop of the delayed
+design model with the controller step (``controller.sampled_loop()``).
+
+:func:`parse_design` validates a parsed file (a mapping) into a :class:`DesignSpec`;
+:func:`load_design_file` reads and parses one. The job itself is
+:func:`dobsym.design_job.run_design`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+
+from ._validation import as_matrix
+from .codegen import Precision, _check_name
+from .errors import ModelError
+from .model import DisturbedModel
+
+__all__ = ["LAWS", "DesignSpec", "ModelFileError", "load_design_file", "parse_design"]
+
+#: The laws of a delayed model (``design.law``): the DOBC gain on the prediction, or Kx only.
+LAWS = ("dobc", "state")
+
+_KEYS: dict[str, tuple[set[str], set[str]]] = {  # section -> (required, optional)
+    "": (set(), {"name", "description", "model", "design", "observer", "sampling",
+                 "saturation", "codegen"}),
+    "model": ({"A", "Bu", "Bw"}, {"Cy", "Cz", "delay"}),
+    "design": ({"gamma"}, {"R", "r", "law"}),
+    "observer": (set(), {"L", "poles", "bandwidth", "structure", "region", "delta"}),
+    "sampling": ({"Ts"}, {"method"}),
+    "saturation": (set(), {"u_min", "u_max"}),
+    "codegen": (set(), {"precision", "name"}),
+}
+_REQUIRED_SECTIONS = ("model", "design", "observer", "sampling")
+
+class ModelFileError(ModelError):
+    """A model file is malformed; ``key`` names the offending entry (``"model.Bw"``)."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(f"{key}: {problem}")
+        self.key = key
+        self.problem = problem
+
+
+@dataclass(frozen=True, eq=False)
+class DesignSpec:
+    """A validated design job (from a model file, or the built-in MAGLEV of ``dobsym design``)."""
+
+    name: str
+    source: str
+    model: DisturbedModel
+    gamma: float
+    R: np.ndarray | None
+    r: int
+    observer: Mapping[str, Any]
+    Ts: float
+    method: str
+    u_min: np.ndarray | None
+    u_max: np.ndarray | None
+    precision: Precision
+    description: str = ""
+    text: str = ""
+    law: str = "dobc"
+
+
+# ----------------------------------------------------------------------------- parsing
+
+
+def _section(data: Mapping[str, Any], sec: str) -> Mapping[str, Any]:
+    val = data.get(sec, {}) if sec else data
+    if not isinstance(val, Mapping):
+        raise ModelFileError(sec, f"must be a table ([{sec}]); got {type(val).__name__}")
+    required, optional = _KEYS[sec]
+    unknown = set(val) - required - optional
+    for key in sorted(unknown):
+        import difflib
+
+        where = f"{sec}.{key}" if sec else key
+        known = ", ".join(sorted(required | optional))
+        close = difflib.get_close_matches(key, sorted(required | optional), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ModelFileError(where, f"unknown key (known keys: {known}){hint}")
+    for key in sorted(required - set(val)):
+        raise ModelFileError(f"{sec}.{key}", "missing required key")
+    return val
+
+
+def _check_numbers(key: str, value: Any) -> None:
+    """Name the first entry of a nested list that is not a number, or a ragged row."""
+    if isinstance(value, bool) or isinstance(value, str):
+        raise ModelFileError(key, f"expected a number, got {value!r} ({type(value).__name__})")
+    if isinstance(value, (int, float)):
+        return
+    if not isinstance(value, list):
+        raise ModelFileError(key, f"expected a number or an array, got {type(value).__name__}")
+    lengths = {len(v) for v in value if isinstance(v, list)}
+    if any(isinstance(v, list) for v in value) and (
+        len(lengths) > 1 or not all(isinstance(v, list) for v in value)
+    ):
+        sizes = [len(v) if isinstance(v, list) else "a number" for v in value]
+        raise ModelFileError(key, f"rows must all have the same length; got {sizes}")
+    for i, v in enumerate(value):
+        _check_numbers(f"{key}[{i}]", v)
+
+
+def _matrix(key: str, value: Any, **kw: Any) -> np.ndarray:
+    _check_numbers(key, value)
+    try:
+        return as_matrix(key, value, error=ModelError, **kw)
+    except ModelError as exc:
+        raise ModelFileError(key, str(exc).removeprefix(key).strip()) from None
+
+
+def _number(key: str, value: Any, *, positive: bool = False, integer: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelFileError(key, f"expected a number, got {value!r} ({type(value).__name__})")
+    if integer and (not isinstance(value, int) or value < 0):
+        raise ModelFileError(key, f"must be a non-negative integer; got {value!r}")
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise ModelFileError(key, f"must be finite{' and > 0' if positive else ''}; got {value!r}")
+    return value
+
+
+def _choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in choices:
+        raise ModelFileError(key, f"must be one of {', '.join(map(repr, choices))}; got {value!r}")
+    return value
+
+
+def _poles(key: str, value: Any) -> np.ndarray:
+    if not isinstance(value, list) or not value:
+        raise ModelFileError(key, "must be a non-empty array of poles (numbers or [re, im])")
+    out = []
+    for i, v in enumerate(value):
+        if isinstance(v, list):
+            if len(v) != 2:
+                raise ModelFileError(f"{key}[{i}]", f"a complex pole is [re, im]; got {v!r}")
+            out.append(complex(_number(f"{key}[{i}][0]", v[0]), _number(f"{key}[{i}][1]", v[1])))
+        else:
+            out.append(complex(_number(f"{key}[{i}]", v)))
+    return np.array(out)
+
+
+def _region(key: str, value: Any) -> dict[str, Any]:
+    allowed = ("disk", "half_plane", "sector_deg")
+    if not isinstance(value, Mapping) or not value:
+        raise ModelFileError(key, f"must be a table with one or more of {', '.join(allowed)}; "
+                             f"got {value!r}")
+    out: dict[str, Any] = {}
+    for k, v in value.items():
+        if k not in allowed:
+            raise ModelFileError(f"{key}.{k}", f"unknown region (known: {', '.join(allowed)})")
+        if k == "disk":
+            if not isinstance(v, list) or len(v) != 2:
+                raise ModelFileError(f"{key}.disk", f"is [center, radius]; got {v!r}")
+            out[k] = (_number(f"{key}.disk[0]", v[0]),
+                      _number(f"{key}.disk[1]", v[1], positive=True))
+        elif k == "sector_deg":
+            t = _number(f"{key}.sector_deg", v, positive=True)
+            if t >= 90:
+                raise ModelFileError(f"{key}.sector_deg", f"must be in (0, 90); got {v!r}")
+            out[k] = t
+        else:
+            out[k] = _number(f"{key}.{k}", v)
+    return out
+
+
+def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str = "controller",
+                 text: str = "") -> DesignSpec:
+    """Validate the contents of a model file (see the module docstring) into a DesignSpec."""
+    top = _section(data, "")
+    for req in _REQUIRED_SECTIONS:
+        if req not in top:
+            raise ModelFileError(req, f"missing required table [{req}]")
+    sec = {s: _section(top, s) for s in _KEYS if s}
+    mdl = sec["model"]
+    mats: dict[str, Any] = {k: _matrix(f"model.{k}", mdl[k])
+                            for k in ("A", "Bu", "Bw", "Cy", "Cz") if k in mdl}
+    delay = _number("model.delay", mdl.get("delay", 0.0))
+    if delay < 0:
+        raise ModelFileError("model.delay", f"must be >= 0; got {delay!r}")
+    mats["delay"] = float(delay)
+    try:
+        model = DisturbedModel(**mats)
+    except ModelError as exc:
+        word = str(exc).split()[0]
+        raise ModelFileError(f"model.{word}" if word in mats else "model",
+                             str(exc).removeprefix(word).strip()) from None
+    d = sec["design"]
+    gamma = _number("design.gamma", d["gamma"], positive=True)
+    R = (None if "R" not in d else
+         _matrix("design.R", d["R"], rows=model.m, cols=model.m, rows_label=f"m = {model.m}",
+                 cols_label=f"m = {model.m}"))
+    r = int(_number("design.r", d.get("r", 0), integer=True))
+    if "law" in d and delay == 0:
+        raise ModelFileError("design.law", "only applies to a delayed model (model.delay > 0)")
+    law = _choice("design.law", d.get("law", "dobc"), LAWS)
+    obs = sec["observer"]
+    given = [k for k in ("L", "poles", "bandwidth", "region") if k in obs]
+    if len(given) != 1:
+        raise ModelFileError("observer", "give exactly one of L, poles, bandwidth, region; got "
+                             f"{given or 'none'}")
+    if "delta" in obs and "region" not in obs:
+        raise ModelFileError("observer.delta", "only applies with observer.region")
+    l = model.n + (r + 1) * model.q
+    observer: dict[str, Any]
+    if "L" in obs:
+        observer = {"L": _matrix("observer.L", obs["L"], rows=l, cols=model.p,
+                                 rows_label=f"l = n + (r+1) q = {l}",
+                                 cols_label=f"p = {model.p}")}
+    elif "poles" in obs:
+        poles = _poles("observer.poles", obs["poles"])
+        if len(poles) != l:
+            raise ModelFileError("observer.poles", f"needs l = n + (r+1) q = {l} poles; got "
+                                 f"{len(poles)}")
+        observer = {"poles": poles,
+                    "structure": _choice("observer.structure", obs.get("structure", "full"),
+                                         ("full", "decoupled"))}
+    elif "bandwidth" in obs:
+        observer = {"bandwidth": _number("observer.bandwidth", obs["bandwidth"], positive=True)}
+    else:
+        observer = {"region": _region("observer.region", obs["region"]),
+                    "delta": (None if "delta" not in obs else
+                              _number("observer.delta", obs["delta"], positive=True))}
+    if "structure" in obs and "poles" not in obs:
+        raise ModelFileError("observer.structure", "only applies with observer.poles")
+    smp = sec["sampling"]
+    Ts = _number("sampling.Ts", smp["Ts"], positive=True)
+    method = _choice("sampling.method", smp.get("method", "zoh"), ("zoh", "foh"))
+    if delay > 0:
+        _check_delay_on_grid(delay, Ts)
+    lims = {}
+    for k in ("u_min", "u_max"):
+        if k in sec["saturation"]:
+            v = sec["saturation"][k]
+            _check_numbers(f"saturation.{k}", v)
+            arr = np.broadcast_to(np.asarray(v, dtype=float), (model.m,)) if np.ndim(v) == 0 \
+                else np.asarray(v, dtype=float)
+            if arr.shape != (model.m,):
+                raise ModelFileError(f"saturation.{k}", f"must have m = {model.m} entries; got "
+                                     f"shape {arr.shape}")
+            lims[k] = np.array(arr)
+    if "u_min" in lims and "u_max" in lims and np.any(lims["u_min"] > lims["u_max"]):
+        raise ModelFileError("saturation", "u_min must not exceed u_max")
+    cg = sec["codegen"]
+    precision = cast(Precision, _choice("codegen.precision", cg.get("precision", "double"),
+                                        ("double", "float")))
+    pkg_name = cg.get("name", top.get("name", name))
+    try:
+        pkg_name = _check_name(pkg_name)
+    except ValueError as exc:
+        raise ModelFileError("name", str(exc)) from None
+    return DesignSpec(name=pkg_name, source=source, model=model, gamma=float(gamma), R=R, r=r,
+                      observer=observer, Ts=float(Ts), method=method, u_min=lims.get("u_min"),
+                      u_max=lims.get("u_max"), precision=precision,
+                      description=str(top.get("description", "")), text=text, law=law)
+
+
+def load_design_file(path: str | os.PathLike[str]) -> DesignSpec:
+    """Read and validate a TOML model file; :class:`ModelFileError` names the bad key."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+        # no-redef when checked as Python >= 3.11; unused when checked as 3.10 (no tomllib)
+        import tomli as tomllib  # type: ignore[no-redef, unused-ignore]
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ModelFileError("(file)", f"cannot read {p}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelFileError("(file)", f"not valid TOML: {exc}") from None
+    stem = "".join(c if c.isalnum() or c == "_" else "_" for c in p.stem) or "controller"
+    if stem[0].isdigit():
+        stem = "m_" + stem
+    return parse_design(data, source=str(p), name=stem, text=text)
+
+
+def _check_delay_on_grid(h: float, Ts: float) -> None:
+    """The sampled DOBP (Sec. 5.3) needs h = d Ts with d a whole number."""
+    d = int(round(h / Ts))
+    if abs(d * Ts - h) > 1e-9 * max(Ts, h):
+        raise ModelFileError(
+            "model.delay", f"the input delay h = {h:g} is not a whole number of sample times "
+            f"sampling.Ts = {Ts:g} ({h / Ts:.6g} samples); the sampled DOBP (Sec. 5.3) needs h "
+            "on the sample grid")
