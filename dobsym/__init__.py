@@ -27,9 +27,9 @@ from .errors import (
     OptionError,
     SolverError,
 )
-from .lmi import ObserverLMI, lmi_observer_gain
+from .lmi import Disk, HalfPlane, Intersection, LMIRegion, ObserverLMI, Sector, lmi_observer_gain
 from .model import DisturbedModel, Linearization, linearize
-from .observer import ESO
+from .observer import ESO, ObserverGain
 from .ocp import (
     BackwardSweep,
     ClosedLoopCost,
@@ -117,6 +117,12 @@ __all__ = [
     "rejection_gain",
     "lmi",
     "ObserverLMI",
+    "ObserverGain",
+    "Disk",
+    "HalfPlane",
+    "Intersection",
+    "LMIRegion",
+    "Sector",
     "lmi_observer_gain",
     "BackwardSweep",
     "ClosedLoopCost",

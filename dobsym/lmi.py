@@ -25,8 +25,8 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, check_instance, check_positive
-from .errors import ArgumentTypeError, DesignError, ModelError, SolverError
-from .observer import ESO
+from .errors import ArgumentTypeError, DesignError, ModelError, OptionError, SolverError
+from .observer import ESO, ObserverGain
 
 __all__ = [
     "LMIRegion", "Disk", "HalfPlane", "Sector", "Intersection", "ObserverLMI",
@@ -258,9 +258,12 @@ def _numeric_interval(N: np.ndarray, M: np.ndarray) -> tuple[float, float]:
 
 # --- Lemma 3.4.1 ------------------------------------------------------------------------------
 
-@dataclass(frozen=True, eq=False)
-class ObserverLMI:
+@dataclass(frozen=True, eq=False, kw_only=True)
+class ObserverLMI(ObserverGain):
     """ESO gain from Lemma 3.4.1 (eqs. 3.20a-3.20c) and its certificate.
+
+    An :class:`~dobsym.ObserverGain` (``method="lmi"``, ``requested=None``: the LMIs place
+    the eigenvalues in a region, not at poles), accepted wherever a gain L is.
 
     Attributes
     ----------
@@ -279,6 +282,10 @@ class ObserverLMI:
     region : LMIRegion
     eigenvalues : ndarray
         ``eig(A_bar - L C_bar)``, all inside ``region``.
+    requested : None
+        No poles are requested (see ``region``).
+    method : str
+        ``"lmi"``.
     status : str
         Clarabel's status of the solve that produced the result ("optimal").
     margins : dict
@@ -292,14 +299,14 @@ class ObserverLMI:
         Every delta tried (alpha = 0 where infeasible or not solved accurately).
     """
 
-    L: np.ndarray
+    requested: None = None
+    method: str = "lmi"
     alpha: float
     delta: float
     P: np.ndarray
     Y: np.ndarray
     K: np.ndarray
     region: LMIRegion
-    eigenvalues: np.ndarray
     status: str
     margins: dict = field(repr=False)
     scaling: np.ndarray = field(repr=False)
@@ -454,9 +461,10 @@ class _Problem:
         eig = np.linalg.eigvals(self.eso.A - L @ self.eso.C)
         for arr in (L, P, Y, T, eig):
             arr.flags.writeable = False
-        return ObserverLMI(L=L, alpha=sol.alpha, delta=sol.delta, P=0.5 * (P + P.T), Y=Y,
-                           K=self.K, region=self.region, eigenvalues=eig, status=sol.status,
-                           margins=sol.margins, scaling=T, search=search)
+        return ObserverLMI(L=L, eigenvalues=eig, requested=None, method="lmi", alpha=sol.alpha,
+                           delta=sol.delta, P=0.5 * (P + P.T), Y=Y, K=self.K,
+                           region=self.region, status=sol.status, margins=sol.margins,
+                           scaling=T, search=search)
 
     def rho_of(self, T: np.ndarray) -> float:
         As = self.eso.A * T[None, :] / T[:, None]
@@ -466,11 +474,11 @@ class _Problem:
 
 def _initial_scalings(eso: ESO, K: np.ndarray, omega0: float) -> list[np.ndarray]:
     """Candidate diagonal similarities: equilibrate the Lyapunov matrix of a reference
-    observer (all poles at -omega0, :meth:`ESO.bandwidth`) weighted by K^T K; then
-    balancing of A_bar; then none."""
+    observer (all poles at -omega0, :meth:`ESO.bandwidth`, unchecked: only a reference)
+    weighted by K^T K; then balancing of A_bar; then none."""
     out = []
     try:
-        F0 = eso.error_matrix(eso.bandwidth(omega0))
+        F0 = eso.error_matrix(eso._bandwidth_gain(omega0)[0])
         G = K.T @ K / np.linalg.norm(K, 2) ** 2 + 1e-6 * np.eye(eso.l)
         P0 = scipy.linalg.solve_continuous_lyapunov(F0.T, -G)
         d = np.diag(P0)
@@ -522,13 +530,23 @@ def lmi_observer_gain(
     each is re-checked by the eigenvalues of the assembled LMIs, and alpha is certified as
     1 / lambda_max(K P^-1 K^T).
 
+    Returns
+    -------
+    ObserverLMI
+        An :class:`~dobsym.ObserverGain` (``method="lmi"``) with the certificate of (3.20).
+
     Raises
     ------
-    ValueError
-        K of the wrong width, zero K, delta <= 0.
+    ModelError
+        K of the wrong width, or zero K.
+    OptionError
+        delta not finite and > 0.
+    ArgumentTypeError
+        ``eso`` not an ESO, ``region`` not an LMIRegion.
     DesignError
-        (3.20) infeasible (for the given delta, or for every delta tried), or a delta search
-        on a region unbounded on the left.
+        (3.20) infeasible (for the given delta, or for every delta tried), a delta search
+        on a region unbounded on the left, or a region in the closed right half-plane (no
+        decay rate delta > 0 exists there).
     SolverError
         Clarabel failed or returned a solution it marks inaccurate, or one that fails the
         numerical re-check; ``status`` carries the reason.
@@ -537,7 +555,7 @@ def lmi_observer_gain(
     --------
     >>> import numpy as np
     >>> import dobsym
-    >>> from dobsym.lmi import Disk
+    >>> from dobsym import Disk
     >>> case = dobsym.examples.delayed_oscillator()
     >>> eso = dobsym.ESO(case.model, 3)
     >>> res = dobsym.lmi_observer_gain(eso, np.eye(eso.l), Disk(0, 40), delta=5.0)  # K = I
@@ -546,14 +564,18 @@ def lmi_observer_gain(
     """
     check_instance("eso", eso, ESO)
     if not isinstance(region, LMIRegion):
-        raise ArgumentTypeError(f"region must be an LMIRegion (Disk, HalfPlane, Sector, ...); got "
-                        f"{type(region).__name__}")
+        raise ArgumentTypeError(f"region must be an LMIRegion (Disk, HalfPlane, Sector, ...); "
+                                f"got {type(region).__name__}")
     K_ = as_matrix("K", K, cols=eso.l, cols_label=f"l = {eso.l}", vector="row")
     if not np.any(K_):
         raise ModelError("K must be nonzero (with K = 0, alpha in (3.20b) is unbounded)")
     lo, hi = region.real_interval()
-    if delta is not None:
-        d0 = check_positive("delta", delta)
+    d0 = None if delta is None else check_positive("delta", delta, error=OptionError)
+    if lo >= 0:
+        raise DesignError(f"the region {region!r} lies in the right half-plane (every "
+                          f"eigenvalue in it has Re z > {lo:g} >= 0): no decay rate delta > 0 "
+                          "of (3.20a) exists there; choose a region in the left half-plane")
+    if d0 is not None:
         if math.isfinite(lo) and d0 >= -lo:
             raise DesignError(f"delta = {d0:g} is not achievable in this region: every "
                               f"eigenvalue has Re z > {lo:g}, so delta < {-lo:g}")
@@ -579,7 +601,7 @@ def lmi_observer_gain(
         return out
 
     scalings = _initial_scalings(eso, K_, omega0)
-    if delta is not None:
+    if d0 is not None:
         sol = None
         for T in scalings:
             prob.set_scaling(T)

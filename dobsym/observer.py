@@ -23,9 +23,79 @@ from ._validation import check_instance, check_nonneg_int
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
 
-__all__ = ["ESO", "DiscreteObserver", "discretize", "observer_matrix"]
+__all__ = ["ESO", "DiscreteObserver", "ObserverGain"]
 
 Structure = Literal["full", "decoupled"]
+
+
+@dataclass(frozen=True, eq=False)
+class ObserverGain:
+    """An ESO gain L of (3.17a) with the observer eigenvalues it achieves, eig(A_bar - L C_bar)
+    of the error dynamics (3.19), next to the ones requested (like scipy's ``place_poles``).
+
+    Returned by :meth:`ESO.place` and :meth:`ESO.bandwidth`; :class:`dobsym.ObserverLMI`
+    (Lemma 3.4.1) extends it. Accepted wherever a gain L is (``np.asarray(gain)`` is ``L``).
+
+    Attributes
+    ----------
+    L : ndarray (l, p)
+        The observer gain (read-only).
+    eigenvalues : ndarray (l,)
+        The achieved eig(A_bar - L C_bar) of (3.19) (read-only); when poles were requested,
+        ``eigenvalues[i]`` is the achieved pole matched to ``requested[i]``.
+    requested : ndarray (l,) or None
+        The requested poles (read-only), or None when the design requests none (LMI).
+    method : str
+        How L was designed: ``"full"``, ``"decoupled"``, ``"bandwidth"`` or ``"lmi"``.
+    """
+
+    L: np.ndarray
+    eigenvalues: np.ndarray
+    requested: np.ndarray | None
+    method: str
+
+    @property
+    def mismatch(self) -> float | None:
+        """The largest ``|eigenvalues[i] - requested[i]|``, or None when none were requested.
+
+        A pole requested k times (a k-fold root) is by nature ill-conditioned: its achieved
+        copies spread by about the k-th root of the rounding error around it.
+        """
+        if self.requested is None:
+            return None
+        return float(np.max(np.abs(self.eigenvalues - self.requested), initial=0.0))
+
+    def __array__(self, dtype: Any = None, copy: bool | None = None) -> np.ndarray:
+        if copy:
+            return np.array(self.L, dtype=dtype, copy=True)
+        if copy is False and dtype is not None and np.dtype(dtype) != self.L.dtype:
+            raise ModelError("ObserverGain: converting L to another dtype needs a copy")
+        return np.asarray(self.L, dtype=dtype)
+
+    def __repr__(self) -> str:
+        l, p = self.L.shape
+        L = (np.array2string(self.L, precision=4, separator=", ", max_line_width=10**6)
+             .replace("\n", "") if self.L.size <= 12 else f"<{l} x {p} array>")
+        req = "None" if self.requested is None else _fmt_poles(self.requested)
+        return (f"{type(self).__name__}(method={self.method!r}, L={L},\n  requested={req},\n"
+                f"  eigenvalues={_fmt_poles(self.eigenvalues)})")
+
+
+def _fmt_poles(z: np.ndarray, limit: int = 8) -> str:
+    """Poles as a short list: 4 significant digits, imaginary parts below 1e-6 of the
+    largest modulus shown as real (the spread of repeated poles)."""
+    z = np.asarray(z).reshape(-1)
+    scale = float(np.max(np.abs(z), initial=0.0)) or 1.0
+    out = []
+    for v in z[:limit]:
+        v = complex(v)
+        re = 0.0 if abs(v.real) <= 1e-12 * scale else v.real
+        if abs(v.imag) <= 1e-6 * scale:
+            out.append(f"{re:.4g}")
+        else:
+            out.append(f"{re:.4g}{v.imag:+.4g}j")
+    more = f", ... ({z.size} in all)" if z.size > limit else ""
+    return "[" + ", ".join(out) + more + "]"
 
 
 class ESO:
@@ -97,7 +167,7 @@ class ESO:
 
     # --- gains ------------------------------------------------------------------------------
 
-    def place(self, poles: ArrayLike, *, structure: Structure = "full") -> np.ndarray:
+    def place(self, poles: ArrayLike, *, structure: Structure = "full") -> ObserverGain:
         """Observer gain L (l x p) placing eig(A_bar - L C_bar) of (3.19) at ``poles``.
 
         Parameters
@@ -127,17 +197,32 @@ class ESO:
         MAGLEV gives a strongly cross-coupled L under which the nonlinear MAGLEV of Sec. 3.5
         loses levitation, while the decoupled L reproduces the thesis' behaviour.
 
+        Every placement is checked: each requested pole must be matched by a distinct achieved
+        eigenvalue of A_bar - L C_bar within a relative tolerance of 1e-6 (of the largest
+        modulus, at least 1), loosened to (1e-6)^(1/k) for a pole requested k times (within
+        0.1 % of each other), whose achieved copies spread by nature about the k-th root of
+        the rounding error; a cluster of such copies must still average to the requested
+        value within 1e-6.
+
         Returns
         -------
-        ndarray (l, p)
+        ObserverGain
+            ``L`` (l x p), the achieved ``eigenvalues`` (matched to ``requested``, the poles
+            as dealt to the channels for ``"decoupled"``) and ``method`` (the structure).
+            ``np.asarray(gain)`` is ``L``; any function taking an L takes the result.
 
         Raises
         ------
-        ValueError
-            Wrong number of poles, poles not closed under conjugation, unknown structure.
+        ModelError
+            Wrong number of poles, poles not finite or not closed under conjugation.
+        OptionError
+            Unknown structure.
         DesignError
-            ``"decoupled"`` on a model without that structure, or a multiplicity that the
-            generic placement cannot achieve with p outputs.
+            ``"decoupled"`` on a model without that structure, a multiplicity that the
+            generic placement cannot achieve with p outputs, or a placement that missed a
+            pole (e.g. the single-output construction at a high order, whose gain is too
+            ill-conditioned for the poles to survive rounding), naming the pole and where it
+            landed.
         """
         from ._validation import check_choice
 
@@ -149,13 +234,16 @@ class ESO:
                           enumerate(zip(_as_list(poles, len(sizes)), sizes, strict=True))]
             else:
                 groups = _deal(_check_poles("poles", poles, self.l), sizes)
-            return _place_decoupled(self, groups)
+            L = _place_decoupled(self, groups)
+            return _gain(self, L, np.concatenate(groups), "decoupled")
         lam = _check_poles("poles", poles, self.l)
         if self.p == 1:
-            return _place_siso(self.A, self.C, lam)
-        return _place_mimo(self.A, self.C, lam)
+            return _gain(self, _place_siso(self.A, self.C, lam), lam, "full",
+                         how="the single-output (Ackermann) placement")
+        return _gain(self, _place_mimo(self.A, self.C, lam), lam, "full",
+                     how="the Yang-Tits placement")
 
-    def bandwidth(self, omega_o: float) -> np.ndarray:
+    def bandwidth(self, omega_o: float) -> ObserverGain:
         """Gain L with every observer pole at ``-omega_o``: the ESO bandwidth parametrization.
 
         The characteristic polynomial of A_bar - L C_bar (3.19) becomes (s + omega_o)^l. The
@@ -166,27 +254,56 @@ class ESO:
         ``f^T y`` (a unit vector, or the sum of outputs) that keeps (A_bar, f^T C_bar)
         observable, ``L = l f^T``.
 
+        Returns
+        -------
+        ObserverGain
+            ``L`` (l x p) with ``method="bandwidth"``, ``requested`` = l copies of
+            ``-omega_o`` and the achieved ``eigenvalues``, checked as in :meth:`place`.
+
+        Raises
+        ------
+        ModelError
+            ``omega_o`` not finite and > 0.
+        DesignError
+            No single output combination observes (A_bar, C_bar), or the construction
+            missed the pole (naming where it landed).
+
         Examples
         --------
         The ESO of Sec. 4.4 (x' = x + u + w, r = 0) with L = [41, 400]^T has both poles at -20:
 
         >>> import dobsym
         >>> eso = dobsym.ESO(dobsym.examples.coupled_scalar().model, 0)
-        >>> eso.bandwidth(20.0).ravel().round(6).tolist()
+        >>> gain = eso.bandwidth(20.0)
+        >>> gain
+        ObserverGain(method='bandwidth', L=[[ 41.], [400.]],
+          requested=[-20, -20],
+          eigenvalues=[-20, -20])
+        >>> gain.L.ravel().round(6).tolist()
         [41.0, 400.0]
         """
         from ._validation import check_positive
 
         w0 = check_positive("omega_o", omega_o)
+        L, how = self._bandwidth_gain(w0)
+        return _gain(self, L, np.full(self.l, -w0, dtype=complex), "bandwidth", how=how)
+
+    def _bandwidth_gain(self, w0: float) -> tuple[np.ndarray, str]:
+        """The unchecked L of :meth:`bandwidth` and the construction used (for the message).
+
+        Also the reference observer of the LMI scaling (dobsym.lmi), where an inaccurate
+        placement is harmless."""
         lam = np.full(self.l, -w0, dtype=complex)
         try:
             sizes, _ = _decoupled_channels(self)
         except DesignError:
             sizes = None
         if sizes is not None:
-            return _place_decoupled(self, [np.full(k, -w0, dtype=complex) for k in sizes])
+            L = _place_decoupled(self, [np.full(k, -w0, dtype=complex) for k in sizes])
+            return L, "the decoupled construction"
         if self.p == 1:
-            return _place_siso(self.A, self.C, lam)
+            return (_place_siso(self.A, self.C, lam),
+                    "the single-output (Ackermann) construction")
         candidates = [np.eye(self.p)[i] for i in range(self.p)] + [np.ones(self.p)]
         best = None
         for f in candidates:
@@ -201,17 +318,23 @@ class ESO:
             )
         f = best[1]
         l1 = _place_siso(self.A, f.reshape(1, -1) @ self.C, lam)
-        return l1 @ f.reshape(1, -1)
+        return (l1 @ f.reshape(1, -1),
+                f"the single-output construction on f^T y (f = {f.tolist()})")
 
     # --- discretization and CasADi ----------------------------------------------------------
 
-    def discretize(self, L: ArrayLike, Ts: float, *, method: str = "zoh") -> DiscreteObserver:
-        """Exact sampled observer of (3.17a): see :func:`discretize` and
-        :class:`DiscreteObserver` (``"zoh"`` or ``"foh"`` hold on y, ZOH on u)."""
-        return discretize(self, L, Ts, method)
+    def discretize(self, L: ArrayLike | ObserverGain, Ts: float, *,
+                   method: str = "zoh") -> DiscreteObserver:
+        """Exact sampled observer of (3.17a) by block-matrix exponentials (Van Loan): see
+        :class:`DiscreteObserver` (``"zoh"`` or ``"foh"`` hold on y, ZOH on u).
 
-    def rhs_function(self, L: ArrayLike) -> ca.Function:
-        """CasADi Function ``eso_rhs: (eta_hat, y, u) -> eta_hat_dot`` of (3.17a)."""
+        ``L`` is an (l x p) array or an :class:`ObserverGain`.
+        """
+        return _discretize(self, L, Ts, method)
+
+    def rhs_function(self, L: ArrayLike | ObserverGain) -> ca.Function:
+        """CasADi Function ``eso_rhs: (eta_hat, y, u) -> eta_hat_dot`` of (3.17a) for the gain
+        ``L`` (an l x p array or an :class:`ObserverGain`)."""
         L_ = _check_gain(self, L)
         eta = ca.SX.sym("eta_hat", self.l)
         y = ca.SX.sym("y", self.p)
@@ -222,9 +345,10 @@ class ESO:
         return ca.Function("eso_rhs", [eta, y, u], [rhs], ["eta_hat", "y", "u"],
                            ["eta_hat_dot"])
 
-    def error_matrix(self, L: ArrayLike) -> np.ndarray:
-        """A_bar - L C_bar, the matrix of the estimation error dynamics (3.19)."""
-        return observer_matrix(self, L)
+    def error_matrix(self, L: ArrayLike | ObserverGain) -> np.ndarray:
+        """A_bar - L C_bar, the matrix of the estimation error dynamics (3.19), for an (l x p)
+        array or an :class:`ObserverGain`."""
+        return self.A - _check_gain(self, L) @ self.C
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"ESO is immutable; cannot set {name!r}")
@@ -251,16 +375,23 @@ def _check_observable(A: np.ndarray, C: np.ndarray) -> None:
 
 
 
-def _check_gain(eso: ESO, L: ArrayLike) -> np.ndarray:
+def _check_gain(eso: ESO, L: ArrayLike | ObserverGain) -> np.ndarray:
+    """The gain L (an array or an :class:`ObserverGain`, whose ``.L`` is taken) as an
+    l x p float array; ModelError naming L otherwise."""
     from ._validation import as_matrix
 
+    if isinstance(L, ObserverGain):
+        L = L.L
     return as_matrix("L", L, rows=eso.l, cols=eso.p, rows_label=f"l = {eso.l}",
                      cols_label=f"p = {eso.p}")
 
 
-def observer_matrix(eso: ESO, L: ArrayLike) -> np.ndarray:
-    """The observer error matrix A_bar - L C_bar of (3.19)."""
-    return eso.A - _check_gain(eso, L) @ eso.C
+def observer_matrix(eso: ESO, L: ArrayLike | ObserverGain) -> np.ndarray:
+    """Transitional, not public (not in ``__all__``): use :meth:`ESO.error_matrix`.
+
+    Kept only because dobsym/stability/_loop.py still imports it; remove it with that import.
+    """
+    return eso.error_matrix(L)
 
 
 @dataclass(frozen=True, eq=False)
@@ -308,8 +439,10 @@ class DiscreteObserver:
                            ["eta_next", "eta_hat"])
 
 
-def discretize(eso: ESO, L: ArrayLike, Ts: float, method: str = "zoh") -> DiscreteObserver:
-    """Exact discretization of the ESO (3.17a) by block-matrix exponentials (Van Loan)."""
+def _discretize(eso: ESO, L: ArrayLike | ObserverGain, Ts: float,
+                method: str = "zoh") -> DiscreteObserver:
+    """Exact discretization of the ESO (3.17a) by block-matrix exponentials (Van Loan); public
+    as :meth:`ESO.discretize`."""
     import scipy.linalg
 
     from ._validation import check_choice, check_positive
@@ -537,13 +670,80 @@ def _place_mimo(A: np.ndarray, C: np.ndarray, lam: np.ndarray) -> np.ndarray:
             res = scipy.signal.place_poles(A.T, C.T, lam, method="YT", maxiter=100)
     except ValueError as exc:
         raise DesignError(f"pole placement failed: {exc}") from exc
-    L = np.asarray(res.gain_matrix).T
-    got = list(np.linalg.eigvals(A - L @ C))
-    tol = 1e-6 * max(1.0, float(np.max(np.abs(lam))))
-    for z in lam:  # match each requested pole to a distinct placed one
-        k = int(np.argmin([abs(z - g) for g in got]))
-        if abs(z - got[k]) > tol:
-            raise DesignError(f"pole placement failed: the pole {z:.6g} was placed at "
-                              f"{got[k]:.6g} at best")
-        got.pop(k)
-    return L
+    return np.asarray(res.gain_matrix).T  # the poles are checked by _gain
+
+
+# --- the check of every placement -------------------------------------------------------------
+
+_PLACE_RTOL = 1e-6  # relative tolerance on a simple pole (of max(1, the largest modulus))
+_CLUSTER = 1e-3  # poles within this fraction of the largest modulus count as repeated
+
+
+def _gain(eso: ESO, L: np.ndarray, lam: np.ndarray, method: str, *,
+          how: str | None = None) -> ObserverGain:
+    """The :class:`ObserverGain` of a placement, after checking what it placed.
+
+    L must be finite, and each requested pole must be matched (one-to-one, by a minimum-cost
+    assignment) by an achieved eigenvalue of A_bar - L C_bar within ``tol = 1e-6 max(1, S)``,
+    S the largest requested modulus. Requested poles closer than 1e-3 S (chained) form a
+    cluster of k, a k-fold root whose achieved copies spread by nature: a polynomial correct
+    to a relative 1e-6 in its coefficients has its k-fold roots within 2 (1e-6)^(1/k) S (the
+    binomial coefficients of (s - z)^k sum to 2^k). Each copy may lie that far, and the
+    cluster's mean, which is well-conditioned, must lie within ``tol`` of the requested mean.
+    DesignError names the missed pole and where it landed.
+    """
+    import scipy.optimize
+    import scipy.sparse.csgraph
+
+    how = how or f"the {method!r} placement"
+    L = np.array(L, dtype=float)
+    if not np.all(np.isfinite(L)):
+        raise DesignError(f"{how} failed: L has NaN or Inf entries (shape {L.shape})")
+    got = np.linalg.eigvals(eso.A - L @ eso.C)
+    if not np.all(np.isfinite(got)):  # pragma: no cover - a finite matrix has finite eigenvalues
+        raise DesignError(f"{how} failed: eig(A_bar - L C_bar) is not finite")
+    lam = np.asarray(lam, dtype=complex)
+    S = float(np.max(np.abs(lam), initial=0.0))
+    tol = _PLACE_RTOL * max(1.0, S)
+    near = np.abs(lam[:, None] - lam[None, :]) <= _CLUSTER * S
+    _, label = scipy.sparse.csgraph.connected_components(near, directed=False)
+    mult = np.bincount(label)[label]
+    tols = np.where(mult > 1, np.maximum(tol, 2.0 * _PLACE_RTOL ** (1.0 / mult) * (S or 1.0)),
+                    tol)
+    dist = np.abs(lam[:, None] - got[None, :])
+    rows, cols = scipy.optimize.linear_sum_assignment(dist)
+    matched = np.empty_like(got)
+    matched[rows] = got[cols]
+    err = np.abs(matched - lam)
+    bad = np.flatnonzero(err > tols)
+    if bad.size:
+        i = int(bad[np.argmax(err[bad] / tols[bad])])
+        times = f" (requested {mult[i]} times)" if mult[i] > 1 else ""
+        raise DesignError(
+            f"{how} missed the pole {_fmt_pole(lam[i])}{times}: it was placed at "
+            f"{_fmt_pole(matched[i])} (error {err[i]:.3g} > tolerance {tols[i]:.3g}); L is "
+            "too ill-conditioned for these poles to survive rounding (spread the poles less, "
+            "lower r, or use another structure)"
+        )
+    for c in np.unique(label[mult > 1]):
+        group = label == c
+        mean = complex(np.mean(matched[group]))
+        want = complex(np.mean(lam[group]))
+        if abs(mean - want) > tol:
+            z = lam[np.flatnonzero(group)[0]]
+            raise DesignError(
+                f"{how} missed the pole {_fmt_pole(z)} (requested {int(group.sum())} times): "
+                f"its achieved copies average {_fmt_pole(mean)} (error {abs(mean - want):.3g} "
+                f"> tolerance {tol:.3g})"
+            )
+    requested = lam.real.copy() if not np.any(lam.imag) else lam.copy()
+    if not np.any(matched.imag):
+        matched = matched.real.copy()
+    for arr in (L, matched, requested):
+        arr.flags.writeable = False
+    return ObserverGain(L=L, eigenvalues=matched, requested=requested, method=method)
+
+
+def _fmt_pole(z: complex) -> str:
+    z = complex(z)
+    return f"{z.real:.6g}" if z.imag == 0 else f"{z:.6g}"

@@ -45,7 +45,7 @@ from .errors import ModelError
 from .model import DisturbedModel
 
 if TYPE_CHECKING:
-    from .lmi import LMIRegion
+    from .lmi import LMIRegion, ObserverLMI
 
 __all__ = [
     "ControlHistory",
@@ -542,11 +542,16 @@ def dobp(model: DisturbedModel, horizon: float, *, r: int) -> DOBP:
                 mu=_mu(model.A, model.Bw, r_, Dt), _ctrl=ctrl)
 
 
-def dobp_observer_gain(predictor: DOBP, region: LMIRegion, *, delta: float | None = None) -> Any:
+def dobp_observer_gain(predictor: DOBP, region: LMIRegion, *,
+                       delta: float | None = None) -> ObserverLMI:
     """ESO gain L for the predictor (Sec. 5.3): Lemma 3.4.1 with (3.20b) replaced by
     P - alpha Psi(Dt)^T Psi(Dt) >= 0, i.e. :func:`dobsym.lmi_observer_gain` with K = Psi(Dt).
 
-    Returns what :func:`dobsym.lmi_observer_gain` returns (its gain, alpha, delta, margins).
+    Returns
+    -------
+    ObserverLMI
+        What :func:`dobsym.lmi_observer_gain` returns: an :class:`~dobsym.ObserverGain`
+        (its ``L``, ``eigenvalues``, ``method="lmi"``) with alpha, delta and the margins.
     """
     from .lmi import lmi_observer_gain  # design-time dependency on cvxpy, imported lazily
     from .observer import ESO

@@ -95,7 +95,7 @@ def test_limits_clamp_and_feed_the_applied_input(scalar):
 
 def test_continuous_controller(maglev_case, maglev_design):
     eso = ESO(maglev_case.model, 2)
-    L = eso.bandwidth(20.0)
+    L = eso.bandwidth(20.0).L
     c = controller(maglev_design, eso, L, u_min=-50, u_max=50)
     assert c.step is None and c.discrete is None and c.Ts is None
     rng = np.random.default_rng(1)
@@ -110,7 +110,7 @@ def test_continuous_controller(maglev_case, maglev_design):
 
 def test_bad_inputs(maglev_case, maglev_design, glucose_design):
     eso = ESO(maglev_case.model, 2)
-    L = eso.bandwidth(20.0)
+    L = eso.bandwidth(20.0).L
     with pytest.raises(ValueError, match="Ts must be finite and > 0; got 0"):
         controller(maglev_design, eso, L, Ts=0)
     with pytest.raises(ValueError, match="method must be one of 'zoh', 'foh'; got 'tustin'"):

@@ -11,6 +11,7 @@ import scipy.linalg
 
 import dobsym
 from dobsym import ESO, DesignError, DisturbedModel, SolverError, lmi_observer_gain
+from dobsym.errors import ArgumentTypeError, OptionError
 from dobsym.lmi import Disk, HalfPlane, Intersection, LMIRegion, ObserverLMI, Sector
 
 # thesis Sec. 3.6.1: the glucose ESO gain from Lemma 3.4.1, disk of radius 0.5 at the origin
@@ -288,3 +289,25 @@ def test_bound_argument():
     assert res.bound(0.0) == 0.0
     with pytest.raises(ValueError, match="eps must be finite and >= 0"):
         res.bound(-1.0)
+
+
+@pytest.mark.parametrize("delta", [None, 1.0])
+def test_region_in_the_right_half_plane_is_a_design_error(delta):
+    # no decay rate delta > 0 of (3.20a) exists in a region with Re z > 4 (the delta search
+    # used to surface cvxpy's raw "Parameter value must be nonnegative")
+    eso = ESO(DisturbedModel(A=[[-1]], Bu=[1], Bw=[1]), 0)
+    with pytest.raises(DesignError, match=r"the region Disk\(center=5\.0, radius=1\.0\) lies "
+                                          r"in the right half-plane"):
+        lmi_observer_gain(eso, [[1, 0]], Disk(5, 1), delta=delta)
+
+
+def test_error_kinds():
+    eso = ESO(DisturbedModel(A=[[-1]], Bu=[1], Bw=[1]), 0)
+    with pytest.raises(OptionError, match="delta must be finite and > 0"):
+        lmi_observer_gain(eso, [[1, 0]], Disk(-5, 4), delta=-1.0)
+    with pytest.raises(dobsym.ModelError, match="K must be nonzero"):
+        lmi_observer_gain(eso, [[0, 0]], Disk(-5, 4), delta=1.0)
+    with pytest.raises(ArgumentTypeError, match="region must be an LMIRegion"):
+        lmi_observer_gain(eso, [[1, 0]], "disk", delta=1.0)
+    with pytest.raises(ArgumentTypeError, match="eso must be an ESO"):
+        lmi_observer_gain("eso", [[1, 0]], Disk(-5, 4), delta=1.0)

@@ -32,7 +32,7 @@ def _loop(delay: float = 0.0, *, Ts: float | None = 0.1, u_min=None):
     model = dobsym.DisturbedModel(A, BU, BW, delay=delay)
     design = dobsym.dobc(model, gamma=1.0, r=1)
     eso = ESO(model, 1)
-    L = eso.place([-6, -7, -8, -9])
+    L = eso.place([-6, -7, -8, -9]).L
     ctl = dobsym.controller(design, eso, L, Ts=Ts, u_min=u_min)
     return model, eso, L, ctl
 

@@ -179,7 +179,7 @@ def predictor_study(
     "[Dt, inf)" reproduces with the same T = 15 s).
     """
     from .._validation import check_choice, check_nonneg_int, check_positive
-    from ..observer import ESO, observer_matrix
+    from ..observer import ESO
     from ..predictor import ControlHistory, dobp, lechappe_predictor, sanz_predictor
 
     check_choice("loop", loop, PREDICTORS)
@@ -210,7 +210,7 @@ def predictor_study(
 
     eso = ESO(model, r)
     L_ = SEC54_L if L is None else L
-    F = observer_matrix(eso, L_)
+    F = eso.error_matrix(L_)
     L_ = np.array(L_, dtype=float).reshape(eso.l, eso.p)
     pred = dobp(model, Dt, r=r)
     lech = lechappe_predictor(model, Dt)
@@ -388,7 +388,7 @@ def _lmi_design(out: Path) -> str:
 
     model = delayed_oscillator(delay=0.5).model
     res = dobp_observer_gain(dobp(model, 0.5, r=3), Disk(0.0, 40.0))
-    L = np.asarray(getattr(res, "L", res), dtype=float)
+    L = np.asarray(res.L, dtype=float)
     s = predictor_study(0.5, 0.5, L=L)
     data = {"L": L.tolist(), "table_5_2_row": {"Omega": 0.5, "Dt": 0.5,
                                                **{p: s.max_error[p] for p in PREDICTORS}}}

@@ -240,7 +240,7 @@ def observer_gain(eso: ESO, observer: str = "decoupled") -> np.ndarray:
     if observer == "thesis":
         return np.array(THESIS_OBSERVER_GAIN)
     poles = np.linalg.eigvals(eso.A - THESIS_OBSERVER_GAIN @ eso.C)
-    return eso.place(poles, structure="decoupled" if observer == "decoupled" else "full")
+    return eso.place(poles, structure="decoupled" if observer == "decoupled" else "full").L
 
 
 def controllers(case: CaseStudy | None = None, *, observer: str = "decoupled",
