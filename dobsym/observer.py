@@ -6,6 +6,9 @@ The augmented state eta = [x; w; w'; ...; w^{(r)}] (l = n + (r+1) q) obeys (3.18
 
 with A_bar = [[A, Bw Pi], [0, Upsilon]], Pi = [I_q, 0], Upsilon the block shift, and the ESO is
 (3.17a): eta_hat' = (A_bar - L C_bar) eta_hat + Bu_bar u + L y.
+
+:meth:`ESO.place` and :meth:`ESO.bandwidth` return an :class:`ObserverGain`: the gain L with the
+achieved eig(A_bar - L C_bar) of (3.19) next to the requested poles, checked against them.
 """
 
 from __future__ import annotations
