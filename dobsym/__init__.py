@@ -16,7 +16,7 @@ from ._controller import (
     predictor_controller,
 )
 from ._dobc import DOBC, dobc, rejection_gain
-from ._simulate import SimulationDiverged, SimulationResult, simulate
+from ._simulate import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
 from .codegen import CPackage, generate_c
 from .errors import (
     ArgumentTypeError,
@@ -29,6 +29,7 @@ from .errors import (
 )
 from .lmi import Disk, HalfPlane, Intersection, LMIRegion, ObserverLMI, Sector, lmi_observer_gain
 from .model import DisturbedModel, Linearization, linearize
+from .plant import NonlinearPlant
 from .observer import ESO, ObserverGain
 from .ocp import (
     BackwardSweep,
@@ -144,6 +145,8 @@ __all__ = [
     "dobp_observer_gain",
     "lechappe_predictor",
     "sanz_predictor",
+    "IntegratorOptions",
+    "NonlinearPlant",
     "SimulationDiverged",
     "SimulationResult",
     "simulate",

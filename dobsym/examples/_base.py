@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike
 
 from .._dobc import DOBC
 from ..model import DisturbedModel, Linearization, linearize
+from ..plant import NonlinearPlant
 
 __all__ = ["CaseStudy", "comparison_gains", "freeze_params"]
 
@@ -20,9 +21,13 @@ def freeze_params(params: Mapping[str, float]) -> Mapping[str, float]:
     return MappingProxyType(dict(params))
 
 
-@dataclass(frozen=True, eq=False)
-class CaseStudy:
+@dataclass(frozen=True, eq=False, kw_only=True)
+class CaseStudy(NonlinearPlant):
     """A thesis case study: the design model, its parameters and the nonlinear plant.
+
+    A case study *is* the :class:`~dobsym.NonlinearPlant` that :func:`dobsym.simulate` runs:
+    ``rhs`` (also ``plant``) is the simulation plant, ``measure`` = g(x) - g(x_op) and
+    ``output`` = h(x) - h(x_op) are in the design model's coordinates.
 
     Attributes
     ----------
@@ -38,7 +43,7 @@ class CaseStudy:
         (w: the unknown disturbance inputs of the design model, zero at the operating point).
     g, h : casadi.Function
         Measured and controlled outputs ``x -> y`` and ``x -> z`` (absolute coordinates).
-    plant : casadi.Function
+    rhs, plant : casadi.Function
         The simulation plant ``(x, u, d) -> x'`` where ``d`` are the known exogenous inputs of
         the scenario (rail velocity, meal glucose appearance, ...), unknown to the controller.
     x_op, u_op, w_op : ndarray
@@ -53,12 +58,14 @@ class CaseStudy:
     f: ca.Function
     g: ca.Function
     h: ca.Function
-    plant: ca.Function
-    x_op: np.ndarray
-    u_op: np.ndarray
     w_op: np.ndarray
     linearization: Linearization
     description: str = ""
+
+    @property
+    def plant(self) -> ca.Function:
+        """The simulation plant ``(x, u, d) -> x'`` (the same Function as ``rhs``)."""
+        return self.rhs
 
 
 def build_case(
@@ -79,16 +86,19 @@ def build_case(
     lin = linearize(f, x_op, u_op, w_op, g=g, h=h, delay=delay, tol=tol)
     for a in (x_op, u_op, w_op):
         a.flags.writeable = False
+    xop = ca.DM(x_op)
     return CaseStudy(
+        rhs=plant,
+        x_op=x_op,
+        u_op=u_op,
+        measure=lambda x: g(x) - g(xop),
+        output=lambda x: h(x) - h(xop),
         name=name,
         model=lin.model,
         params=freeze_params(params),
         f=f,
         g=g,
         h=h,
-        plant=plant,
-        x_op=x_op,
-        u_op=u_op,
         w_op=w_op,
         linearization=lin,
         description=description,

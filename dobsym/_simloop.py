@@ -1,0 +1,413 @@
+"""The compiled closed loop of :func:`dobsym.simulate`: build one sampling step, run it.
+
+:func:`build_loop` turns a validated :class:`LoopSpec` (the plant's right-hand side, the
+coordinate maps, the controller, the sampling) into one CasADi Function per sampling period,
+
+    closed_loop_step: (s, t_k) -> (s_next, sample, quad),
+
+the plant integrated over the period (CVODES, or RK4 written out in SX) with the held input
+composed with the controller's ``step``; ``s`` is the loop state ``[x; eta; u buffer]``, ``sample``
+the signals recorded at t_k and ``quad`` the integrals of the cost (2.9) over the period. A
+state that leaves its bounds or becomes non-finite freezes the loop (the integrator is no
+longer called). With RK4 the step is one expanded SX Function, which can be JIT-compiled to C
+(:func:`jit`). :func:`run_loop` repeats it by ``mapaccum`` in chunks, straight into numpy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shlex
+import shutil
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, cast
+
+import casadi as ca
+import numpy as np
+
+from ._controller_base import SampledController
+from .errors import ArgumentTypeError
+
+__all__ = ["Loop", "LoopRun", "LoopSpec", "build_loop", "jit", "resolve_compiler", "run_loop",
+           "segment"]
+
+_CHUNK = 2000  # steps per compiled mapaccum call
+_JIT_FLAGS = ("-O2",)
+# (compiler, sha256 of the step) -> (compiled step, its mapaccum loops by length)
+_JIT_CACHE: dict[tuple[str, str], tuple[ca.Function, dict[int, ca.Function]]] = {}
+_JIT_CACHE_SIZE = 16
+
+
+@dataclass(frozen=True, eq=False)
+class LoopSpec:
+    """What the loop is made of (validated by :func:`dobsym.simulate`).
+
+    ``rhs`` is the plant ``(x, u[, d]) -> x'``, ``u_op`` its operating input, ``measure`` /
+    ``output`` / ``exogenous`` the SX Functions ``x -> y``, ``x -> z``, ``t -> d``;
+    ``actuator`` the plant-side limits; ``R`` the input weight of the cost (2.9); ``period``
+    the controller's Ts (or the output grid of a continuous controller); ``delay`` the plant's
+    input delay h; ``bounds`` the admissible box of the plant state.
+    """
+
+    rhs: ca.Function
+    u_op: np.ndarray
+    measure: ca.Function
+    output: ca.Function
+    exogenous: ca.Function
+    controller: SampledController
+    actuator: tuple[np.ndarray | None, np.ndarray | None]
+    R: np.ndarray
+    period: float
+    delay: float
+    bounds: tuple[np.ndarray, np.ndarray]
+    method: str  # "cvodes" or "rk"
+    cvodes: dict[str, Any] = field(default_factory=dict)
+    substeps: int = 10
+
+    @property
+    def nx(self) -> int:
+        return int(self.rhs.numel_in(0))
+
+    @property
+    def m(self) -> int:
+        return int(self.rhs.numel_in(1))
+
+    @property
+    def nd(self) -> int:
+        return int(self.rhs.numel_in(2)) if self.rhs.n_in() == 3 else 0
+
+    @property
+    def continuous(self) -> bool:
+        return self.controller.Ts is None
+
+    @property
+    def delay_split(self) -> tuple[int, float]:
+        """(D, frac): the delay is D whole periods plus ``frac`` of one (0 when on the grid)."""
+        D = int(np.floor(self.delay / self.period + 1e-9))
+        frac = self.delay - D * self.period
+        return D, (0.0 if frac < 1e-9 * self.period else frac)
+
+    @property
+    def buffer_size(self) -> int:
+        """Past inputs carried in the loop state (the delay's D + 1; none when continuous)."""
+        return 0 if self.continuous else self.delay_split[0] + 1
+
+    @property
+    def sample_sizes(self) -> tuple[int, ...]:
+        """Sizes of the recorded signals y, u_command, u_applied, eta_hat, z, d (and alive)."""
+        ctrl = self.controller
+        return (ctrl.eso.p, self.m, self.m, ctrl.eso.l, self.output.numel_out(0), self.nd)
+
+    @property
+    def nquad(self) -> int:
+        """Quadratures per period: int z_i^2 (nz), int u_j^2 (m), int u'Ru, int u_j (m)."""
+        return self.output.numel_out(0) + 2 * self.m + 1
+
+
+@dataclass(frozen=True, eq=False)
+class Loop:
+    """The built loop: ``step`` (possibly JIT-compiled), ``sample`` (the recorded signals of a
+    state), the loop state size and the compilation outcome."""
+
+    step: ca.Function
+    sample: ca.Function
+    size: int
+    nquad: int
+    compiled: bool
+    compile_time: float
+    loops: dict[int, ca.Function]
+
+
+@dataclass(frozen=True, eq=False)
+class LoopRun:
+    """The raw output of :func:`run_loop`: loop states (size, K), samples (rows, K), quadratures
+    (nquad, K - 1), and the integrator's failure message (None when it did not fail)."""
+
+    states: np.ndarray
+    samples: np.ndarray
+    quads: np.ndarray
+    failure: str | None
+    run_time: float
+
+
+def _sat(u: Any, lo: np.ndarray | None, hi: np.ndarray | None) -> Any:
+    if lo is not None:
+        u = ca.fmax(u, ca.DM(lo))
+    if hi is not None:
+        u = ca.fmin(u, ca.DM(hi))
+    return u
+
+
+def segment(dae: dict, plugin: str, opts: dict, substeps: int) -> ca.Function:
+    """Integrate ``dae`` over tau in [0, 1]: ``(x0, p) -> (xf, qf)``.
+
+    ``"cvodes"``: the CasADi CVODES integrator; ``"rk"``: classical RK4 with ``substeps``
+    steps, written out in SX (quadratures integrated as extra states).
+    """
+    if plugin == "cvodes":
+        return ca.integrator("plant_segment", "cvodes", dae, 0.0, 1.0, opts)
+    x, p, t = dae["x"], dae["p"], dae["t"]
+    nxs, nq = x.numel(), dae["quad"].numel()
+    f = ca.Function("f", [x, p, t], [ca.vertcat(dae["ode"], dae["quad"])])
+    x0 = ca.SX.sym("x0", nxs)
+    p0 = ca.SX.sym("p", p.numel())
+    h = 1.0 / substeps
+    xa = ca.vertcat(x0, ca.SX.zeros(nq))
+    for i in range(substeps):
+        ti = i * h
+
+        def rhs(xx: ca.SX, tt: float) -> ca.SX:
+            return f(xx[:nxs], p0, tt)
+
+        k1 = rhs(xa, ti)
+        k2 = rhs(xa + 0.5 * h * k1, ti + 0.5 * h)
+        k3 = rhs(xa + 0.5 * h * k2, ti + 0.5 * h)
+        k4 = rhs(xa + h * k3, ti + h)
+        xa = xa + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("plant_segment", [x0, p0], [xa[:nxs], xa[nxs:]], ["x0", "p"],
+                       ["xf", "qf"])
+
+
+def _guard(plugin: str, integ: ca.Function, hold: ca.Function, alive: ca.MX,
+           *args: ca.MX) -> Sequence[ca.MX]:
+    """Advance only while ``alive``: a CVODES call is skipped (Switch), RK4 is selected."""
+    if plugin == "cvodes":
+        # a multi-output Function call returns its outputs as a tuple (stubs: a single MX)
+        return cast("Sequence[ca.MX]",
+                    ca.Function.if_else("guarded_advance", integ, hold)(alive, *args))
+    a, b = integ(*args), hold(*args)
+    return [ca.if_else(alive, ai, bi) for ai, bi in zip(a, b, strict=True)]
+
+
+def resolve_compiler(compile: bool | str) -> str | None:
+    """The compiler command of the ``compile`` option (None: run in the virtual machine)."""
+    if isinstance(compile, bool):
+        return (os.environ.get("CC") or "gcc").strip() if compile else None
+    if isinstance(compile, str) and compile.strip():
+        return compile.strip()
+    raise ArgumentTypeError(f"compile must be True, False or a C compiler command (str); got "
+                    f"{compile!r}")
+
+
+def jit(fn: ca.Function, compiler: str) -> tuple[ca.Function, dict[int, ca.Function], float,
+                                                 str | None]:
+    """JIT-compile the SX Function ``fn`` with ``compiler`` (CasADi shell compiler, -O2).
+
+    Returns ``(function, loops, seconds, failure)``, ``loops`` the (cached) mapaccum Functions
+    of the compiled step by length; on failure ``fn`` itself, no loops and the reason. The
+    result is cached per process on (compiler, serialized ``fn``). Sources and objects are
+    written to a fresh temporary directory (no collision between parallel or repeated runs),
+    removed once the library is loaded.
+    """
+    key = (compiler, hashlib.sha256(fn.serialize().encode()).hexdigest())
+    if key in _JIT_CACHE:
+        return (*_JIT_CACHE[key], 0.0, None)
+    try:
+        words = shlex.split(compiler)
+    except ValueError:
+        words = []
+    if not words or shutil.which(words[0]) is None:
+        return fn, {}, 0.0, f"the C compiler {compiler!r} was not found"
+    t0 = time.perf_counter()
+    tmp = tempfile.mkdtemp(prefix="dobsym_jit_")
+    try:
+        sx = fn.sx_in()
+        opts: dict[str, Any] = {
+                "jit": True, "compiler": "shell", "jit_name": fn.name(), "jit_cleanup": False,
+                "jit_temp_suffix": True,
+                "jit_options": {"compiler": compiler, "flags": list(_JIT_FLAGS),
+                                "verbose": False, "directory": tmp + os.sep, "cleanup": False}}
+        out = ca.Function(fn.name(), sx, fn.call(sx), fn.name_in(), fn.name_out(), opts)
+    except RuntimeError as exc:
+        lines = [ln for ln in str(exc).strip().splitlines() if ln.strip()]
+        return fn, {}, time.perf_counter() - t0, (lines[-1] if lines else "compilation failed")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # the loaded library stays mapped
+    if len(_JIT_CACHE) >= _JIT_CACHE_SIZE:
+        _JIT_CACHE.pop(next(iter(_JIT_CACHE)))
+    _JIT_CACHE[key] = (out, {})
+    return out, _JIT_CACHE[key][1], time.perf_counter() - t0, None
+
+
+
+
+def _plant_dae(spec: LoopSpec, xs: ca.SX, ua: ca.SX, t: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The plant's x' = rhs(x, u_op + u, d(t)) and the cost quadratures (2.9) at (x, u)."""
+    args = [xs, ca.DM(spec.u_op) + ua] + ([spec.exogenous(t)] if spec.nd else [])
+    z = spec.output(xs)
+    quad = ca.vertcat(z**2, ua**2, ca.mtimes([ua.T, ca.DM(spec.R), ua]), ua)
+    return spec.rhs(*args), quad
+
+
+def _alive(spec: LoopSpec, X: ca.MX) -> ca.MX:
+    """1 while the plant state is finite and inside its bounds."""
+    lo, hi = spec.bounds
+    finite = ca.logic_and(X == X, ca.fabs(X) < np.inf)
+    inside = ca.logic_and(X >= ca.DM(lo), X <= ca.DM(hi))
+    return ca.mmin(ca.logic_and(finite, inside))
+
+
+def _continuous_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, ca.MX, Sequence[ca.MX], ca.MX]:
+    """A continuous controller integrated together with the plant over one output period."""
+    ctrl = spec.controller
+    rhs_c, out_c = ctrl.rhs, ctrl.output  # type: ignore[attr-defined]  # a continuous Controller
+    nx, l = spec.nx, ctrl.eso.l
+    xs, eta_s = ca.SX.sym("x", nx), ca.SX.sym("eta", l)
+    tau, t0s, hs = ca.SX.sym("tau"), ca.SX.sym("t0"), ca.SX.sym("h")
+    u_cmd = out_c(eta_s)
+    ua = _sat(u_cmd, *spec.actuator)
+    xdot, quad = _plant_dae(spec, xs, ua, t0s + hs * tau)
+    dae = {"x": ca.vertcat(xs, eta_s), "p": ca.vertcat(t0s, hs), "t": tau,
+           "ode": hs * ca.vertcat(xdot, rhs_c(eta_s, spec.measure(xs), u_cmd)),
+           "quad": hs * quad}
+    seg = segment(dae, spec.method, spec.cvodes, spec.substeps)
+    ns = nx + l
+    S, tk = ca.MX.sym("s", ns), ca.MX.sym("t_k")
+    X, E = S[:nx], S[nx:]
+    u_k = out_c(E)
+    Xm, Tm = ca.MX.sym("xi", ns), ca.MX.sym("t0")
+    res = seg(x0=Xm, p=ca.vertcat(Tm, spec.period))
+    integ = ca.Function("advance", [Xm, Tm], [res["xf"], res["qf"]])
+    hold = ca.Function("hold", [Xm, Tm], [Xm, ca.MX.zeros(spec.nquad)])
+    s_next, qk = _guard(spec.method, integ, hold, _alive(spec, X), S, tk)
+    samp = ca.vertcat(spec.measure(X), u_k, _sat(u_k, *spec.actuator), E, spec.output(X),
+                      spec.exogenous(tk), _alive(spec, X))
+    return S, tk, s_next, [samp, qk], X
+
+
+def _sampled_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, ca.MX, Sequence[ca.MX], ca.MX]:
+    """A sampled controller: the plant integrated with the held (delayed) input over one
+    period, then the controller ``step``. Loop state ``[x; eta; u_{k-D-1}, ..., u_{k-1}]``."""
+    ctrl = spec.controller
+    step, _, _ = ctrl.sampled_parts("simulate")
+    estimate = ctrl.estimate
+    nx, m, ns_c = spec.nx, spec.m, ctrl.state_size
+    xs, ua_s = ca.SX.sym("x", nx), ca.SX.sym("ua", m)
+    tau, t0s, hs = ca.SX.sym("tau"), ca.SX.sym("t0"), ca.SX.sym("h")
+    xdot, quad = _plant_dae(spec, xs, ua_s, t0s + hs * tau)
+    dae = {"x": xs, "p": ca.vertcat(ua_s, t0s, hs), "t": tau, "ode": hs * xdot,
+           "quad": hs * quad}
+    seg = segment(dae, spec.method, spec.cvodes, spec.substeps)
+    D, frac = spec.delay_split
+    period = spec.period
+    S, tk = ca.MX.sym("s", nx + ns_c + (D + 1) * m), ca.MX.sym("t_k")
+    X, E = S[:nx], S[nx:nx + ns_c]
+    B = ca.reshape(S[nx + ns_c:], m, D + 1)  # column j: u_{k-D-1+j}
+    y_k = spec.measure(X)
+    eta_next, u_k = step(E, y_k, B[:, D])
+    eta_hat_k = estimate(E, y_k, B[:, D])  # type: ignore[misc]  # set with step
+    u_main = B[:, 1] if D >= 1 else u_k
+    segs = [(B[:, 0], frac), (u_main, period - frac)] if frac > 0 else [(u_main, period)]
+    Xm, Tm = ca.MX.sym("xi", nx), ca.MX.sym("t0")
+    Us = [ca.MX.sym(f"u{i}", m) for i in range(len(segs))]
+    qi: ca.MX | float
+    xi, qi, t_seg = Xm, 0, Tm
+    for (_, h_seg), Ui in zip(segs, Us, strict=True):
+        res = seg(x0=xi, p=ca.vertcat(_sat(Ui, *spec.actuator), t_seg, h_seg))
+        xi, qi, t_seg = res["xf"], qi + res["qf"], t_seg + h_seg
+    integ = ca.Function("advance", [Xm, Tm, *Us], [xi, qi])
+    hold = ca.Function("hold", [Xm, Tm, *Us], [Xm, ca.MX.zeros(spec.nquad)])
+    alive = _alive(spec, X)
+    x_next, qk = _guard(spec.method, integ, hold, alive, X, tk, *[u for u, _ in segs])
+    B_next = ca.horzcat(B[:, 1:], u_k) if D >= 1 else u_k
+    s_next = ca.if_else(alive, ca.vertcat(x_next, eta_next, ca.vec(B_next)), S)
+    samp = ca.vertcat(y_k, u_k, _sat(segs[0][0], *spec.actuator), eta_hat_k, spec.output(X),
+                      spec.exogenous(tk), alive)
+    return S, tk, s_next, [samp, qk], X
+
+
+def build_loop(spec: LoopSpec, compiler: str | None) -> tuple[Loop, str | None]:
+    """One sampling step of the closed loop as a CasADi Function (JIT-compiled with
+    ``compiler`` when given: RK4 only). Returns the loop and why compilation failed (None)."""
+    S, tk, s_next, (samp, qk), _ = (_continuous_step(spec) if spec.continuous
+                                    else _sampled_step(spec))
+    step_f = ca.Function("closed_loop_step", [S, tk], [s_next, samp, qk],
+                         ["s", "t_k"], ["s_next", "sample", "quad"])
+    sample_f = ca.Function("closed_loop_sample", [S, tk], [samp], ["s", "t_k"], ["sample"])
+    if spec.method == "rk":  # all explicit: one SX Function per step (no virtual-machine calls)
+        step_f = step_f.expand()
+    t_compile, why = 0.0, None
+    loops: dict[int, ca.Function] = {}
+    if compiler is not None:
+        step_f, loops, t_compile, why = jit(step_f, compiler)
+    return Loop(step=step_f, sample=sample_f, size=int(S.numel()), nquad=spec.nquad,
+                compiled=compiler is not None and why is None, compile_time=t_compile,
+                loops=loops), why
+
+
+def _chunk(loop: Loop, nk: int, s_k: np.ndarray, t_row: np.ndarray,
+           nsmp: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``nk`` steps through a FunctionBuffer straight into numpy (a DM output would be
+    converted element by element). CasADi's layout is column-major, so an (nk, rows)
+    C-ordered array is the (rows, nk) output, time-major. RuntimeError if the integrator
+    failed."""
+    if nk not in loop.loops:
+        loop.loops[nk] = loop.step.mapaccum("closed_loop_chunk", nk)
+    S_c, smp_c, q_c = np.empty((nk, loop.size)), np.empty((nk, nsmp)), np.empty((nk, loop.nquad))
+    buf, evaluate = loop.loops[nk].buffer()
+    # ignores: casadi's stub wants (buffer, size) where its typemap takes a memoryview,
+    # and numpy's stub gives ndarray __buffer__ only for Python >= 3.12
+    for i, a in enumerate((s_k, t_row)):
+        buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+    for i, a in enumerate((S_c, smp_c, q_c)):
+        buf.set_res(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+    evaluate()
+    if buf.ret() != 0:  # rerun through the ordinary call to get the error message
+        loop.loops[nk](s_k, t_row)
+        raise RuntimeError("the integrator failed")
+    return S_c, smp_c, q_c
+
+
+def _replay(loop: Loop, s_k: np.ndarray, ts: np.ndarray,
+            parts: tuple[list, list, list]) -> None:
+    """Step by step from ``s_k`` until the integrator fails (the chunk that failed)."""
+    st_parts, smp_parts, q_parts = parts
+    s_d = ca.DM(s_k)
+    for t in ts:
+        try:
+            s_n, smp, qq = loop.step(s_d, t)
+        except RuntimeError:
+            smp_parts.append(np.array(loop.sample(s_d, t)))
+            return
+        smp_parts.append(np.array(smp))
+        q_parts.append(np.array(qq))
+        s_d = s_n
+        st_parts.append(np.array(s_d))
+
+
+def run_loop(loop: Loop, s0: np.ndarray, t_grid: np.ndarray) -> LoopRun:
+    """Run the loop from ``s0`` over ``t_grid`` (N + 1 instants) by mapaccum over chunks of at
+    most 2000 steps (building one mapaccum over a very long horizon costs more than running
+    it); the run stops after a chunk with a dead state, or where the integrator failed."""
+    N = len(t_grid) - 1
+    t_loop = time.perf_counter()
+    failure: str | None = None
+    parts: tuple[list, list, list] = ([s0[:, None]], [], [])
+    s_k = np.ascontiguousarray(s0, dtype=float)
+    nsmp = loop.step.numel_out(1)
+    dead = False
+    C = min(N, _CHUNK)
+    for k0 in range(0, N, C):
+        nk = min(C, N - k0)
+        try:
+            S_c, smp_c, q_c = _chunk(loop, nk, s_k, np.ascontiguousarray(t_grid[k0:k0 + nk]),
+                                     nsmp)
+        except RuntimeError as exc:
+            failure = str(exc).strip().splitlines()[-1]
+            _replay(loop, s_k, t_grid[k0:k0 + nk], parts)
+            break
+        for part, arr in zip(parts, (S_c, smp_c, q_c), strict=True):
+            part.append(arr.T)
+        s_k = np.ascontiguousarray(S_c[-1])
+        if np.any(smp_c[:, -1] < 0.5):
+            dead = True
+            break
+    t_run = time.perf_counter() - t_loop
+    states, samples = np.hstack(parts[0]), np.hstack(parts[1])
+    quads = np.hstack(parts[2]) if parts[2] else np.zeros((loop.nquad, 0))
+    if failure is None and not dead:
+        samples = np.hstack([samples, np.array(loop.sample(ca.DM(states[:, -1]), t_grid[-1]))])
+    return LoopRun(states=states, samples=samples, quads=quads, failure=failure, run_time=t_run)

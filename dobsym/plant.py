@@ -1,0 +1,159 @@
+"""The nonlinear plant that a controller is simulated against (the model layer of dobsym).
+
+A :class:`NonlinearPlant` bundles what :func:`dobsym.simulate` needs of the real plant:
+
+* ``rhs``: the CasADi Function ``(x, u, d) -> x'`` (or ``(x, u) -> x'``) in the plant's own,
+  absolute coordinates, where ``d`` are the known exogenous inputs of a scenario (rail
+  velocity, meal glucose appearance, ...) that the controller does not see;
+* the operating point ``x_op``, ``u_op`` at which the design model (2.8) was obtained (the
+  controller works in deviations from it: the plant receives ``u_op + u``);
+* ``measure``: ``x -> y`` and ``output``: ``x -> z`` in the design model's (deviation)
+  coordinates — the measurement fed to the controller and the controlled output of the
+  cost (2.9); when omitted, ``Cy (x - x_op)`` and ``Cz (x - x_op)`` of the controller's design
+  model (which then needs as many states as the plant);
+* optionally ``delay`` (the plant's input delay h; default: the design model's) and
+  ``state_names`` (for messages).
+
+Every thesis case study (:class:`dobsym.examples.CaseStudy`) is a NonlinearPlant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ._validation import as_vector, check_instance
+from .errors import ArgumentTypeError, ModelError
+
+__all__ = ["NonlinearPlant", "symbolic_map"]
+
+
+def symbolic_map(name: str, fun: object, nx: int) -> ca.Function:
+    """``fun`` (a casadi.Function or a callable on CasADi symbols) as the SX Function
+    ``name: x[nx] -> y`` with a column-vector output."""
+    x = ca.SX.sym("x", nx)
+    try:
+        out: Any = fun(x)  # type: ignore[operator]
+    except Exception as exc:
+        raise ArgumentTypeError(
+            f"{name} must be a casadi.Function or a callable on CasADi symbols; calling it on a "
+            f"CasADi SX of {nx} states failed ({exc})"
+        ) from exc
+    if isinstance(out, dict):
+        out = next(iter(out.values()))
+    out = ca.SX(out) if not isinstance(out, ca.SX) else out
+    return ca.Function(name, [x], [ca.vec(out)], ["x"], ["y" if name == "measure" else "z"])
+
+
+@dataclass(frozen=True, eq=False)
+class NonlinearPlant:
+    """A nonlinear plant for closed-loop simulation (see the module docstring).
+
+    Parameters
+    ----------
+    rhs : casadi.Function
+        ``(x, u, d) -> x'`` or ``(x, u) -> x'``, absolute coordinates.
+    x_op, u_op : array_like
+        Operating point (default zero).
+    measure, output : casadi.Function or callable, optional
+        ``x -> y`` and ``x -> z`` in model (deviation) coordinates; stored as SX Functions.
+    delay : float, optional
+        Input delay h >= 0 of the plant; None: the controller's design model's ``delay``.
+    state_names : sequence of str, optional
+        One name per state (default ``x[0]``, ``x[1]``, ...).
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> import dobsym
+    >>> x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    >>> tank = dobsym.NonlinearPlant(ca.Function("f", [x, u], [-ca.sqrt(x) + u]), x_op=[4.0],
+    ...                              u_op=[2.0])
+    >>> tank.nx, tank.m, tank.nd
+    (1, 1, 0)
+    """
+
+    rhs: ca.Function
+    x_op: np.ndarray = None  # type: ignore[assignment]  # None: zero (set in __post_init__)
+    u_op: np.ndarray = None  # type: ignore[assignment]
+    measure: ca.Function | Callable[[Any], Any] | None = None
+    output: ca.Function | Callable[[Any], Any] | None = None
+    delay: float | None = None
+    state_names: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        f = self.rhs
+        if not isinstance(f, ca.Function):
+            raise ArgumentTypeError(f"rhs must be a casadi.Function (x, u[, d]) -> xdot; got "
+                                    f"{type(f).__name__}")
+        if f.n_in() not in (2, 3) or f.n_out() < 1:
+            raise ModelError(f"rhs must have inputs (x, u[, d]) and output xdot; got "
+                             f"{f.n_in()} inputs and {f.n_out()} outputs")
+        nx, m = f.numel_in(0), f.numel_in(1)
+        if f.numel_out(0) != nx:
+            raise ModelError(f"rhs: its output xdot must have {nx} entries (nx = {nx}); got "
+                             f"{f.numel_out(0)}")
+        x_op = np.zeros(nx) if self.x_op is None else as_vector("x_op", self.x_op, size=nx)
+        u_op = np.zeros(m) if self.u_op is None else as_vector("u_op", self.u_op, size=m)
+        for a in (x_op, u_op):
+            a.flags.writeable = False
+        set_ = object.__setattr__
+        set_(self, "x_op", x_op)
+        set_(self, "u_op", u_op)
+        for name in ("measure", "output"):
+            fun = getattr(self, name)
+            if fun is not None:
+                set_(self, name, symbolic_map(name, fun, nx))
+        if self.delay is not None:
+            try:
+                h = float(self.delay)
+            except (TypeError, ValueError):
+                raise ModelError(f"delay must be a real number >= 0; got {self.delay!r}") from None
+            if not np.isfinite(h) or h < 0:
+                raise ModelError(f"delay must be finite and >= 0; got {self.delay!r}")
+            set_(self, "delay", h)
+        if self.state_names is not None:
+            names = tuple(self.state_names)
+            if len(names) != nx:
+                raise ModelError(f"state_names must have {nx} entries; got {len(names)}")
+            if not all(isinstance(s, str) for s in names):
+                raise ModelError(f"state_names must be strings; got {names!r}")
+            set_(self, "state_names", names)
+
+    @property
+    def nx(self) -> int:
+        """Number of plant states."""
+        return int(self.rhs.numel_in(0))
+
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return int(self.rhs.numel_in(1))
+
+    @property
+    def nd(self) -> int:
+        """Number of exogenous inputs d (0 for ``(x, u) -> x'``)."""
+        return int(self.rhs.numel_in(2)) if self.rhs.n_in() == 3 else 0
+
+    def with_(self, **changes: Any) -> NonlinearPlant:
+        """A plain :class:`NonlinearPlant` with some fields replaced (validated anew)."""
+        fields = {k: getattr(self, k) for k in ("rhs", "x_op", "u_op", "measure", "output",
+                                                 "delay", "state_names")}
+        unknown = set(changes) - set(fields)
+        if unknown:
+            raise ArgumentTypeError(f"unknown NonlinearPlant field(s): "
+                                    f"{', '.join(sorted(unknown))}")
+        fields.update({k: v for k, v in changes.items() if v is not None})
+        return NonlinearPlant(**fields)
+
+
+def as_plant(plant: object) -> NonlinearPlant:
+    """``plant`` as a NonlinearPlant (a bare casadi.Function gets the zero operating point)."""
+    if isinstance(plant, ca.Function):
+        return NonlinearPlant(plant)
+    return check_instance("plant", plant, NonlinearPlant,
+                          what="casadi.Function (x, u, d) -> xdot or a NonlinearPlant")
