@@ -29,7 +29,6 @@ from .errors import (
 )
 from .lmi import Disk, HalfPlane, Intersection, LMIRegion, ObserverLMI, Sector, lmi_observer_gain
 from .model import DisturbedModel, Linearization, linearize
-from .plant import NonlinearPlant
 from .observer import ESO, ObserverGain
 from .ocp import (
     BackwardSweep,
@@ -39,6 +38,7 @@ from .ocp import (
     closed_loop_cost,
     solve_preview_ocp,
 )
+from .plant import NonlinearPlant
 from .predictor import (
     DOBP,
     ControlHistory,
