@@ -389,14 +389,6 @@ def _check_gain(eso: ESO, L: ArrayLike | ObserverGain) -> np.ndarray:
                      cols_label=f"p = {eso.p}")
 
 
-def observer_matrix(eso: ESO, L: ArrayLike | ObserverGain) -> np.ndarray:
-    """Transitional, not public (not in ``__all__``): use :meth:`ESO.error_matrix`.
-
-    Kept only because dobsym/stability/_loop.py still imports it; remove it with that import.
-    """
-    return eso.error_matrix(L)
-
-
 @dataclass(frozen=True, eq=False)
 class DiscreteObserver:
     """Sampled ESO (3.17a) with u through a ZOH and y through a ZOH or a FOH.

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike
 from .._validation import as_matrix, check_instance, check_positive
 from ..errors import DesignError, ModelError
 from ..model import DisturbedModel
-from ..observer import ESO, observer_matrix
+from ..observer import ESO
 
 __all__ = ["ClosedLoop", "CoupledLoop", "CouplingBounds", "closed_loop", "coupled_loop"]
 
@@ -100,7 +100,7 @@ def check_loop_inputs(
                     vector="row")
     Kw_ = as_matrix("Kw0", Kw0, rows=m, cols=q, rows_label=f"m = {m}", cols_label=f"q = {q}",
                     vector="row")
-    F = observer_matrix(eso, L)
+    F = eso.error_matrix(L)
     L_ = as_matrix("L", L, rows=eso.l, cols=eso.p)
     return Kx_, Kw_, F, L_
 
