@@ -17,6 +17,7 @@ from ._controller import (
 )
 from ._dobc import DOBC, dobc, rejection_gain
 from ._simulate import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
+from ._version import __version__ as __version__
 from .codegen import CPackage, generate_c
 from .errors import (
     ArgumentTypeError,
@@ -81,8 +82,6 @@ from .verify import (
     run_c,
     verify_c,
 )
-
-__version__ = "0.1.0"
 
 __all__ = [
     "ArgumentTypeError",

@@ -54,7 +54,8 @@ def _fmt_row(values: Sequence[float]) -> str:
 
 def demo_text() -> str:
     """The text printed by ``dobsym demo``: MAGLEV gains (Thm 3.3.1, r = 2) vs Sec. 3.5.2."""
-    from . import dobc, examples, rejection_gain
+    from . import examples
+    from ._dobc import dobc, rejection_gain
 
     case = examples.maglev()
     design = dobc(case.model, gamma=0.1, R=1.0, r=2)
@@ -86,7 +87,8 @@ def reproduce_gains(out_dir: Path, *, progress: Callable[..., None] | None = Non
     """
     import json
 
-    from . import dobc, examples, rejection_gain
+    from . import examples
+    from ._dobc import dobc, rejection_gain
 
     if progress:
         progress(0.0, "MAGLEV")

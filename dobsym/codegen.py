@@ -176,7 +176,7 @@ def generate_c(
         step = step.expand()  # pragma: no cover - controller() builds SX already
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    from . import __version__
+    from ._version import __version__
 
     src = f"{name}_casadi.c"
     cg = ca.CodeGenerator(src, {"casadi_real": _CTYPE[precision], "casadi_int": "int",

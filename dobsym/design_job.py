@@ -163,7 +163,7 @@ def _jsonable(v: Any) -> Any:
 
 
 def _design_json(res: DesignResult) -> dict[str, Any]:
-    from . import __version__
+    from ._version import __version__
 
     spec, des, ctrl = res.spec, res.design, res.controller
     m = spec.model

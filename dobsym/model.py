@@ -17,8 +17,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ._validation import as_matrix, as_vector
-from .errors import ArgumentTypeError, ModelError
+from ._validation import as_matrix, as_vector, check_int, check_positive
+from .errors import ArgumentTypeError, ModelError, OptionError
 
 __all__ = ["DisturbedModel", "Linearization", "linearize"]
 
@@ -216,8 +216,13 @@ def _as_function(
                 )
         return fun
     if callable(fun):
-        out = fun(*args)
-        return ca.Function(name, list(args), [ca.vec(ca.SX(out))], list(arg_names), [name])
+        try:
+            out = ca.vec(ca.SX(fun(*args)))
+        except Exception as exc:
+            raise ArgumentTypeError(
+                f"{name} must be a casadi.Function or a callable on CasADi symbols; calling it "
+                f"on SX symbols {', '.join(arg_names)} failed ({exc})") from exc
+        return ca.Function(name, list(args), [out], list(arg_names), [name])
     raise ModelError(f"{name} must be a casadi.Function or a callable; got {type(fun).__name__}")
 
 
@@ -272,11 +277,12 @@ def linearize(
     """
     x0v = as_vector("x0", x0)
     u0v = as_vector("u0", u0)
+    tol = check_positive("tol", tol, error=OptionError)
     if w0 is None:
         if isinstance(f, ca.Function) and f.n_in() == 3:
             nw_ = f.numel_in(2)
         elif nw is not None:
-            nw_ = int(nw)
+            nw_ = check_int("nw", nw, minimum=0, error=OptionError)
         else:
             raise ModelError("give w0 (or nw) to fix the number of disturbances of f(x, u, w)")
         w0v = np.zeros(nw_)
