@@ -255,74 +255,26 @@ def dobc(
 
     Examples
     --------
-    >>> import dobsym
-    >>> G = dobsym.examples.maglev().model
-    >>> d = dobsym.dobc(G, gamma=0.1, r=2)
-    >>> d.Kx.round(2)
-    array([[  -60.58,   591.18, 40061.11]])
-    """
-    check_instance("model", model, DisturbedModel)
-    try:
-        g = float(gamma)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"gamma must be a positive real number; got {gamma!r}") from exc
-    if not np.isfinite(g) or g <= 0:
-        raise ModelError(f"gamma must be finite and > 0; got {gamma!r}")
-    r_ = check_nonneg_int("r", r)
-    m = model.m
-    if R is None:
-        R_ = np.eye(m)
-    else:
-        if np.ndim(R) == 0 and m != 1:
-            raise ModelError(f"a scalar R needs m = 1; this model has m = {m} inputs")
-        R_ = as_matrix("R", R, rows=m, cols=m, rows_label=f"m = {m}")
-    if not np.allclose(R_, R_.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(R_).max())):
-        raise ModelError("R must be symmetric; got R - R^T != 0")
-    R_ = 0.5 * (R_ + R_.T)
-    try:
-        np.linalg.cholesky(R_)
-    except np.linalg.LinAlgError:
-        lam_min = np.linalg.eigvalsh(R_)[0]
-        raise ModelError(
-            f"R must be positive definite; its smallest eigenvalue is {lam_min:.3g}"
-        ) from None
+    The MAGLEV design of Sec. 3.5.2 (gamma = 0.1, R = 1, r = 2); the thesis prints
+    Kx = [-60.58, 591.18, 40061] and Kw0 = [-0.098, 30.63, -529.13]:
 
+    >>> import dobsym
+    >>> case = dobsym.examples.maglev()
+    >>> design = dobsym.dobc(case.model, gamma=0.1, R=1.0, r=2)
+    >>> print(design.Kx.round(2))
+    [[  -60.58   591.18 40061.27]]
+    >>> print(design.Kw[0].round(3).tolist())
+    [[-0.098, 30.628, -529.127]]
+    >>> bool(design.are_residual < 1e-12)
+    True
+    """
+    g, R_, r_ = _check_dobc_inputs(model, gamma, R, r)
     A, Bu, Bw, Cz = model.A, model.Bu, model.Bw, model.Cz
     check_stabilizable(A, Bu, what="(A, Bu)")
     check_detectable(A, Cz, what="(A, Cz)")
 
     gR = g * R_
-    Q = Cz.T @ Cz
-    try:
-        S = scipy.linalg.solve_continuous_are(A, Bu, Q, gR)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(f"the ARE (3.2) could not be solved: {exc}") from exc
-    S = 0.5 * (S + S.T)
-    cho = scipy.linalg.cho_factor(gR)
-    Kv = -scipy.linalg.cho_solve(cho, Bu.T)  # -(gamma R)^{-1} Bu^T
-
-    def are_residual(S_: np.ndarray) -> float:
-        """Relative Frobenius residual of (3.2): ||res|| / (2||A^T S|| + ||S Bu Kv S|| + ||Q||)."""
-        SBKS = S_ @ Bu @ Kv @ S_  # = -S Bu (gamma R)^{-1} Bu^T S
-        res = A.T @ S_ + S_ @ A + SBKS + Q
-        denom = (2 * np.linalg.norm(A.T @ S_, "fro") + np.linalg.norm(SBKS, "fro")
-                 + np.linalg.norm(Q, "fro"))
-        return float(np.linalg.norm(res, "fro") / max(denom, np.finfo(float).tiny))
-
-    # Refine by Newton-Kleinman steps (one Lyapunov solve each) while they reduce the residual:
-    # the Schur/QZ solution of an ill-conditioned ARE can lose several digits.
-    are_res = are_residual(S)
-    for _ in range(3):
-        if are_res < 1e-13:
-            break
-        Kx_ = Kv @ S
-        S_new = scipy.linalg.solve_continuous_lyapunov(
-            (A + Bu @ Kx_).T, -(Q + Kx_.T @ gR @ Kx_))
-        S_new = 0.5 * (S_new + S_new.T)
-        res_new = are_residual(S_new)
-        if not np.isfinite(res_new) or res_new > 0.5 * are_res:
-            break
-        S, are_res = S_new, res_new
+    S, Kv, are_res = _solve_are(A, Bu, Cz.T @ Cz, gR)
     Kx = Kv @ S
     Acl = A + Bu @ Kx
     eig = np.linalg.eigvals(Acl)
@@ -331,15 +283,7 @@ def dobc(
             f"the closed loop A + Bu Kx is not Hurwitz (max Re eig = {np.max(eig.real):.3g}); "
             "the ARE solution is not stabilizing"
         )
-    # (-Acl^T)^{-i} S Bw by one LU factorization and repeated solves, never an inverse.
-    lu = scipy.linalg.lu_factor(-Acl.T)
-    blocks = []
-    X = S @ Bw
-    for _ in range(r_ + 1):
-        X = scipy.linalg.lu_solve(lu, X)
-        blocks.append(X)
-    Phi = np.hstack(blocks)
-    Kw = tuple(Kv @ b for b in blocks)
+    lu, Phi, Kw = _disturbance_gains(Acl, S, Bw, Kv, r_)
     K = np.hstack([Kx, Kv @ Phi])
     bw = float(np.min(np.abs(eig)))
     for a in (R_, S, Kx, Kv, Acl, Phi, K, *Kw):
@@ -373,6 +317,94 @@ def dobc(
                 stacklevel=2,
             )
     return design
+
+
+def _check_dobc_inputs(model: DisturbedModel, gamma: float, R: ArrayLike | None,
+                       r: int) -> tuple[float, np.ndarray, int]:
+    """The checked (gamma, R, r) of :func:`dobc`: gamma finite and > 0, r a non-negative
+    integer, R (identity by default) an m x m symmetric positive definite matrix,
+    symmetrized; ModelError (or the checker's error) naming the argument otherwise."""
+    check_instance("model", model, DisturbedModel)
+    try:
+        g = float(gamma)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"gamma must be a positive real number; got {gamma!r}") from exc
+    if not np.isfinite(g) or g <= 0:
+        raise ModelError(f"gamma must be finite and > 0; got {gamma!r}")
+    r_ = check_nonneg_int("r", r)
+    m = model.m
+    if R is None:
+        R_ = np.eye(m)
+    else:
+        if np.ndim(R) == 0 and m != 1:
+            raise ModelError(f"a scalar R needs m = 1; this model has m = {m} inputs")
+        R_ = as_matrix("R", R, rows=m, cols=m, rows_label=f"m = {m}")
+    if not np.allclose(R_, R_.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(R_).max())):
+        raise ModelError("R must be symmetric; got R - R^T != 0")
+    R_ = 0.5 * (R_ + R_.T)
+    try:
+        np.linalg.cholesky(R_)
+    except np.linalg.LinAlgError:
+        lam_min = np.linalg.eigvalsh(R_)[0]
+        raise ModelError(
+            f"R must be positive definite; its smallest eigenvalue is {lam_min:.3g}"
+        ) from None
+    return g, R_, r_
+
+
+def _are_residual(A: np.ndarray, Bu: np.ndarray, Kv: np.ndarray, Q: np.ndarray,
+                  S_: np.ndarray) -> float:
+    """Relative Frobenius residual of (3.2): ||res|| / (2||A^T S|| + ||S Bu Kv S|| + ||Q||)."""
+    SBKS = S_ @ Bu @ Kv @ S_  # = -S Bu (gamma R)^{-1} Bu^T S
+    res = A.T @ S_ + S_ @ A + SBKS + Q
+    denom = (2 * np.linalg.norm(A.T @ S_, "fro") + np.linalg.norm(SBKS, "fro")
+             + np.linalg.norm(Q, "fro"))
+    return float(np.linalg.norm(res, "fro") / max(denom, np.finfo(float).tiny))
+
+
+def _solve_are(A: np.ndarray, Bu: np.ndarray, Q: np.ndarray,
+               gR: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """The stabilizing solution S of the ARE (3.2) with Q = Cz^T Cz and weight gamma R, the gain
+    Kv = -(gamma R)^{-1} Bu^T and the relative residual of (3.2) at S."""
+    try:
+        S = scipy.linalg.solve_continuous_are(A, Bu, Q, gR)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"the ARE (3.2) could not be solved: {exc}") from exc
+    S = 0.5 * (S + S.T)
+    cho = scipy.linalg.cho_factor(gR)
+    Kv = -scipy.linalg.cho_solve(cho, Bu.T)  # -(gamma R)^{-1} Bu^T
+
+    # Refine by Newton-Kleinman steps (one Lyapunov solve each) while they reduce the residual:
+    # the Schur/QZ solution of an ill-conditioned ARE can lose several digits.
+    are_res = _are_residual(A, Bu, Kv, Q, S)
+    for _ in range(3):
+        if are_res < 1e-13:
+            break
+        Kx_ = Kv @ S
+        S_new = scipy.linalg.solve_continuous_lyapunov(
+            (A + Bu @ Kx_).T, -(Q + Kx_.T @ gR @ Kx_))
+        S_new = 0.5 * (S_new + S_new.T)
+        res_new = _are_residual(A, Bu, Kv, Q, S_new)
+        if not np.isfinite(res_new) or res_new > 0.5 * are_res:
+            break
+        S, are_res = S_new, res_new
+    return S, Kv, are_res
+
+
+def _disturbance_gains(Acl: np.ndarray, S: np.ndarray, Bw: np.ndarray, Kv: np.ndarray,
+                       r: int) -> tuple[tuple, np.ndarray, tuple[np.ndarray, ...]]:
+    """The LU factors of -Acl^T, Phi of (3.12) and the gains Kw_i = Kv Phi_i of (3.10)-(3.11).
+
+    (-Acl^T)^{-i} S Bw by one LU factorization and repeated solves, never an inverse."""
+    lu = scipy.linalg.lu_factor(-Acl.T)
+    blocks = []
+    X = S @ Bw
+    for _ in range(r + 1):
+        X = scipy.linalg.lu_solve(lu, X)
+        blocks.append(X)
+    Phi = np.hstack(blocks)
+    Kw = tuple(Kv @ b for b in blocks)
+    return lu, Phi, Kw
 
 
 def rejection_gain(model: DisturbedModel, Kx: ArrayLike, Theta: ArrayLike) -> np.ndarray:
