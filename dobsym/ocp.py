@@ -28,6 +28,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._dobc import DOBC, dobc
+from ._linalg import cost_exponential
 from ._validation import as_vector, check_choice, check_finite, check_instance, check_positive
 from .errors import ArgumentTypeError, ModelError, SolverError
 from .model import DisturbedModel
@@ -182,14 +183,8 @@ def _shooting_blocks(model: DisturbedModel, gR: np.ndarray, h: float,
     Qe = np.zeros((ne, ne))
     Qe[:n, :n] = (model.Cz.T @ model.Cz) * h
     Qe[n : n + m, n : n + m] = gR * h
-    Z = np.zeros((2 * ne, 2 * ne))
-    Z[:ne, :ne] = -F.T
-    Z[:ne, ne:] = Qe
-    Z[ne:, ne:] = F
-    E = scipy.linalg.expm(Z)
-    Phi = E[ne:, ne:]
-    W = Phi.T @ E[:ne, ne:]
-    return Phi[:n], 0.5 * (W + W.T)
+    Phi, W = cost_exponential(F, Qe)
+    return Phi[:n], W
 
 
 _FIT_S = 0.5 * (np.polynomial.legendre.leggauss(_FIT_NODES)[0] + 1.0)

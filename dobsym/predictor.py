@@ -32,6 +32,7 @@ import scipy.linalg
 import scipy.optimize
 from numpy.typing import ArrayLike
 
+from ._linalg import chain_exponential, zoh
 from ._validation import (
     as_estimates,
     as_matrix,
@@ -82,21 +83,6 @@ def _check_horizon(horizon: object) -> float:
     if not np.isfinite(Dt) or Dt < 0:
         raise ModelError(f"horizon must be finite and >= 0 (Thm 5.2.1: Dt >= 0); got {horizon!r}")
     return Dt
-
-
-def _chain_exponential(A: np.ndarray, B: np.ndarray, r: int, tau: float) -> np.ndarray:
-    """``expm`` of the chain [[A, B, 0, ..], [0, 0, I, ..], .., [0, .., 0]] times tau.
-
-    Its first n rows are [e^{A tau}, G_0, ..., G_r] with G_i = sum_j tau^{i+1+j}/(i+1+j)! A^j B
-    = int_0^tau e^{A (tau - s)} B s^i / i! ds (Lemma 5.2.1, Van Loan).
-    """
-    n, q = B.shape
-    l = n + (r + 1) * q
-    M = np.zeros((l, l))
-    M[:n, :n] = A
-    M[:n, n : n + q] = B
-    M[n : n + r * q, n + q :] = np.eye(r * q)
-    return scipy.linalg.expm(M * tau)[:n]
 
 
 # --- control history (Def. 5.1) ----------------------------------------------------------------
@@ -309,13 +295,9 @@ class _ControlIntegral:
             scipy.linalg.expm(self.A[None] * t[:, None, None])))
 
     def _integral(self, taus: np.ndarray) -> list[np.ndarray]:
-        """int_0^tau e^{A s} ds Bu for each tau, by Van Loan."""
-        n, m = self.Bu.shape
-        M = np.zeros((n + m, n + m))
-        M[:n, :n] = self.A
-        M[:n, n:] = self.Bu
+        """int_0^tau e^{A s} ds Bu for each tau, by Van Loan (:func:`dobsym._linalg.zoh`)."""
         return self._lookup("g", taus, lambda t: [
-            E[:n, n:].copy() for E in scipy.linalg.expm(M[None] * t[:, None, None])])
+            G.copy() for G in zoh(self.A, self.Bu, t, what="the control integrals (5.3)")[1]])
 
     def term(self, history: ControlHistory, t: float) -> np.ndarray:
         """int_t^{t+Dt} e^{A(t+Dt-s)} Bu u(s - h) ds (5.3), exactly, from the record."""
@@ -478,7 +460,7 @@ def _normalised_gamma_norm(A: np.ndarray, Bw: np.ndarray, r: int, tau: float) ->
     # Gamma_{w,r}(tau) (r+1)!/tau^{r+1} = (r+1)! int_0^1 e^{A tau (1-v)} Bw v^r/r! dv: the same
     # chain exponential with A tau and unit horizon (well scaled for small tau).
     n, q = Bw.shape
-    G = _chain_exponential(A * tau, Bw, r, 1.0)[:, n + r * q :]
+    G = chain_exponential(A * tau, Bw, r, 1.0)[:, n + r * q :]
     return float(np.linalg.norm(G, 2)) * math.factorial(r + 1)
 
 
@@ -533,7 +515,7 @@ def dobp(model: DisturbedModel, horizon: float, *, r: int) -> DOBP:
     Dt = _check_horizon(horizon)
     r_ = check_nonneg_int("r", r)
     n, q = model.n, model.q
-    E = _chain_exponential(model.A, model.Bw, r_, Dt)
+    E = chain_exponential(model.A, model.Bw, r_, Dt)
     Psi = _frozen(E)
     Phi = _frozen(E[:, :n])
     Gw = tuple(_frozen(E[:, n + i * q : n + (i + 1) * q]) for i in range(r_ + 1))

@@ -28,6 +28,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._dobc import DOBC
+from ._linalg import hold_integrals
 from ._validation import as_vector, check_instance
 from .errors import ModelError
 
@@ -207,17 +208,13 @@ def default_horizon(design: DOBC, *, tol: float = _HORIZON_TOL) -> float:
 
 
 def _linear_piece(F: np.ndarray, M: np.ndarray, h: float) -> tuple[np.ndarray, ...]:
-    """Van Loan: e^{F h}, P1 = int_0^h e^{F s} M ds, P2 = int_0^h e^{F s} M s ds."""
-    n, q = M.shape
-    Z = np.zeros((n + 2 * q, n + 2 * q))
-    Z[:n, :n] = F
-    Z[:n, n : n + q] = M
-    Z[n : n + q, n + q :] = np.eye(q)
-    E = scipy.linalg.expm(Z * h)
-    eF = E[:n, :n]
-    P1 = E[:n, n : n + q]
-    B13 = E[:n, n + q :]  # int_0^h e^{F s} M (h - s) ds
-    return eF, P1, h * P1 - B13
+    """Van Loan: e^{F h}, P1 = int_0^h e^{F s} M ds, P2 = int_0^h e^{F s} M s ds.
+
+    With G1 = int_0^h e^{F (h - s)} (s / h) ds M of :func:`dobsym._linalg.hold_integrals`,
+    int_0^h e^{F s} M (h - s) ds = h G1, so P2 = h (P1 - G1).
+    """
+    eF, P1, G1 = hold_integrals(F, M, h, what="the preview integrals (3.9)")
+    return eF, P1, h * (P1 - G1)
 
 
 # --------------------------------------------------------------------------------------------
