@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import casadi as ca
 import numpy as np
@@ -24,6 +24,11 @@ from numpy.typing import ArrayLike
 
 from ..errors import ModelError
 from ._base import CaseStudy, build_case
+
+if TYPE_CHECKING:
+    from ..model import DisturbedModel
+    from ..observer import ESO
+    from ..predictor import DOBP, ControlHistory, LechappePredictor, SanzPredictor
 
 __all__ = [
     "PREDICTORS",
@@ -178,35 +183,16 @@ def predictor_study(
     The error windows are t + Dt in [Dt, T] (Table 5.3 states T = 15; Table 5.2's window
     "[Dt, inf)" reproduces with the same T = 15 s).
     """
-    from .._validation import check_choice, check_nonneg_int, check_positive
     from ..observer import ESO
-    from ..predictor import ControlHistory, dobp, lechappe_predictor, sanz_predictor
+    from ..predictor import dobp, lechappe_predictor, sanz_predictor
 
-    check_choice("loop", loop, PREDICTORS)
-    check_choice("eso_start", eso_start, ("exact", "zero"))
-    check_choice("sanz_prehistory", sanz_prehistory, ("eso", "zero"))
-    Dt = check_positive("horizon", horizon)
-    Om = float(Omega)
-    T_end = check_positive("T", T)
-    sub = check_nonneg_int("substeps", substeps)
-    if sub < 1:
-        raise ModelError(f"substeps must be >= 1; got {substeps!r}")
+    Dt, Om, T_end, sub = _check_study_args(loop, eso_start, sanz_prehistory, horizon, Omega, T,
+                                           substeps)
     case = delayed_oscillator(delay=Dt, Omega=Om)
     model, prm = case.model, case.params
     Ts, r, amp = prm["Ts"], int(prm["r"]), prm["amplitude"]
     Kfsa = np.array([[prm["K_fsa_1"], prm["K_fsa_2"]]])
-    d = int(round(Dt / Ts))
-    if abs(d * Ts - Dt) > 1e-9:
-        raise ModelError(f"the study needs Dt = h on the ZOH grid Ts = {Ts:g}; got {Dt:g}")
-    delta = Ts / sub
-    ns = int(round(Dt / delta))  # grid steps per horizon
-    step = (Dt / intervals) / delta  # grid steps per trapezoid interval
-    if abs(step - round(step)) > 1e-9 or round(step) < 1:
-        raise ModelError(
-            f"the trapezoid step Dt / intervals = {Dt / intervals:g} must be a whole number of "
-            f"grid steps Ts / substeps = {delta:g}"
-        )
-    step = int(round(step))
+    d, delta, ns, step = _study_grid(Dt, Ts, sub, intervals)
 
     eso = ESO(model, r)
     L_ = SEC54_L if L is None else L
@@ -218,67 +204,23 @@ def predictor_study(
 
     # joint LTI system z = [x (2); ws = (w, w') (2); eta_hat (6)], input v = u(t - h)
     n, l = model.n, eso.l
-    nz = n + 2 + l
-    Az = np.zeros((nz, nz))
-    Az[:n, :n] = model.A
-    Az[:n, n : n + 1] = model.Bw
-    Az[n : n + 2, n : n + 2] = [[0.0, 1.0], [-Om * Om, 0.0]]
-    Az[n + 2 :, n + 2 :] = F
-    Az[n + 2 :, :n] = L_ @ model.Cy
-    Bz = np.zeros((nz, 1))
-    Bz[:n] = model.Bu
-    Bz[n + 2 :] = eso.Bu
-    M = np.zeros((nz + 1, nz + 1))
-    M[:nz, :nz] = Az * delta
-    M[:nz, nz:] = Bz * delta
-    E = scipy.linalg.expm(M)
-    Ed, Gd = E[:nz, :nz], E[:nz, nz]
+    Ed, Gd = _joint_exponential(model, eso, F, L_, Om, delta)
 
     w_r0 = amp * np.array([0.0, Om, 0.0, -Om**3])  # w, w', w'', w''' at t = 0
     eta0 = np.concatenate([np.zeros(n), w_r0]) if eso_start == "exact" else np.zeros(l)
     K = int(round(T_end / Ts))
     n_grid = K * sub + 1
-    Z = np.zeros((n_grid, nz))
+    Z = np.zeros((n_grid, n + 2 + l))
     Z[0, n : n + 2] = [0.0, amp * Om]
     Z[0, n + 2 :] = eta0
 
     # w_bar on the grid, prepended with the pre-history at s = -ns*delta .. -delta
-    s_pre = -delta * np.arange(ns, 0, -1)
-    if sanz_prehistory == "eso":
-        # w_hat_r(s) = e^{Upsilon s} w_hat_r(0) (Upsilon nilpotent), so that the Taylor estimate
-        # w_bar(s) = sum_i Dt^i/i! w_hat^{(i)}(s) is sum_j (s + Dt)^j/j! w_hat^{(j)}(0), exactly
-        wbar_pre = np.stack([sum((s + Dt) ** j / math.factorial(j) * eta0[n + j]
-                                 for j in range(r + 1)) for s in s_pre]).reshape(-1, 1)
-    else:
-        wbar_pre = np.zeros((ns, 1))
     wbar = np.zeros((n_grid + ns, 1))
-    wbar[:ns] = wbar_pre
+    wbar[:ns] = _sanz_prehistory(sanz_prehistory, eta0, Dt, delta, ns=ns, n=n, r=r)
     offs = -step * np.arange(intervals, -1, -1)  # grid offsets of the nodes, oldest first
-
-    history = ControlHistory(np.array([-(Dt + Dt)]), np.zeros((1, 1)), end=0.0)
-    u = np.zeros((K, 1))
-
-    def predict(name: str, i: int, hist: ControlHistory) -> np.ndarray:
-        t_i = i * delta
-        z = Z[i]
-        if name == "dobp":
-            return pred.predict_eso(z[n + 2 :], hist, t_i)
-        if name == "lechappe":
-            x_past = Z[i - ns, :n] if i >= ns else np.zeros(n)
-            return lech.predict(z[:n], x_past, hist, t_i)
-        return sanz.predict(z[:n], wbar[ns + i + offs], hist, t_i)
-
-    for k in range(K):
-        i = k * sub
-        wbar[ns + i] = sanz.w_bar(Z[i, n + 2 + n :])
-        u[k] = -Kfsa @ predict(loop, i, history)
-        history = history.append(k * Ts, u[k], end=(k + 1) * Ts)
-        v = u[k - d, 0] if k >= d else 0.0
-        for j in range(sub):
-            Z[i + j + 1] = Ed @ Z[i + j] + Gd * v
-            if j < sub - 1:
-                wbar[ns + i + j + 1] = sanz.w_bar(Z[i + j + 1, n + 2 + n :])
-    wbar[ns + n_grid - 1] = sanz.w_bar(Z[-1, n + 2 + n :])
+    predict = _study_predictors(pred, lech, sanz, Z, wbar, offs, n=n, ns=ns, delta=delta)
+    u, history = _run_loop(predict, loop, sanz, Z, wbar, Ed, Gd, Kfsa, K=K, sub=sub, d=d,
+                           ns=ns, n=n, Ts=Ts, Dt=Dt)
 
     n_eval = n_grid - ns
     t = delta * np.arange(n_eval)
@@ -295,6 +237,119 @@ def predictor_study(
         max_error=MappingProxyType({k: float(np.max(v)) for k, v in errors.items()}),
         t_samples=Ts * np.arange(K), u=u,
     )
+
+
+def _check_study_args(loop: str, eso_start: str, sanz_prehistory: str, horizon: float,
+                      Omega: float, T: float, substeps: int) -> tuple[float, float, float, int]:
+    """The option checks of :func:`predictor_study` and its (Dt, Omega, T, substeps)."""
+    from .._validation import check_choice, check_nonneg_int, check_positive
+
+    check_choice("loop", loop, PREDICTORS)
+    check_choice("eso_start", eso_start, ("exact", "zero"))
+    check_choice("sanz_prehistory", sanz_prehistory, ("eso", "zero"))
+    Dt = check_positive("horizon", horizon)
+    Om = float(Omega)
+    T_end = check_positive("T", T)
+    sub = check_nonneg_int("substeps", substeps)
+    if sub < 1:
+        raise ModelError(f"substeps must be >= 1; got {substeps!r}")
+    return Dt, Om, T_end, sub
+
+
+def _study_grid(Dt: float, Ts: float, sub: int, intervals: int) -> tuple[int, float, int, int]:
+    """The delay in ZOH periods d, the grid step Ts / substeps, the grid steps per horizon and
+    per trapezoid interval of Sanz et al.; ModelError when Dt or Dt / intervals is off grid."""
+    d = int(round(Dt / Ts))
+    if abs(d * Ts - Dt) > 1e-9:
+        raise ModelError(f"the study needs Dt = h on the ZOH grid Ts = {Ts:g}; got {Dt:g}")
+    delta = Ts / sub
+    ns = int(round(Dt / delta))  # grid steps per horizon
+    step = (Dt / intervals) / delta  # grid steps per trapezoid interval
+    if abs(step - round(step)) > 1e-9 or round(step) < 1:
+        raise ModelError(
+            f"the trapezoid step Dt / intervals = {Dt / intervals:g} must be a whole number of "
+            f"grid steps Ts / substeps = {delta:g}"
+        )
+    return d, delta, ns, int(round(step))
+
+
+def _joint_exponential(model: DisturbedModel, eso: ESO, F: np.ndarray, L_: np.ndarray,
+                       Om: float, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Ed, Gd): one grid step delta of the joint LTI system z = [x; (w, w'); eta_hat] with
+    input v = u(t - h) held, z+ = Ed z + Gd v, by one matrix exponential."""
+    n, l = model.n, eso.l
+    nz = n + 2 + l
+    Az = np.zeros((nz, nz))
+    Az[:n, :n] = model.A
+    Az[:n, n : n + 1] = model.Bw
+    Az[n : n + 2, n : n + 2] = [[0.0, 1.0], [-Om * Om, 0.0]]
+    Az[n + 2 :, n + 2 :] = F
+    Az[n + 2 :, :n] = L_ @ model.Cy
+    Bz = np.zeros((nz, 1))
+    Bz[:n] = model.Bu
+    Bz[n + 2 :] = eso.Bu
+    M = np.zeros((nz + 1, nz + 1))
+    M[:nz, :nz] = Az * delta
+    M[:nz, nz:] = Bz * delta
+    E = scipy.linalg.expm(M)
+    return E[:nz, :nz], E[:nz, nz]
+
+
+def _sanz_prehistory(kind: str, eta0: np.ndarray, Dt: float, delta: float, *, ns: int, n: int,
+                     r: int) -> np.ndarray:
+    """w_bar of Sanz et al. at s = -ns*delta .. -delta, before t = 0: from the ESO's
+    disturbance model run backwards from eta0 (``"eso"``) or zero (``"zero"``)."""
+    s_pre = -delta * np.arange(ns, 0, -1)
+    if kind == "eso":
+        # w_hat_r(s) = e^{Upsilon s} w_hat_r(0) (Upsilon nilpotent), so that the Taylor estimate
+        # w_bar(s) = sum_i Dt^i/i! w_hat^{(i)}(s) is sum_j (s + Dt)^j/j! w_hat^{(j)}(0), exactly
+        return np.stack([sum((s + Dt) ** j / math.factorial(j) * eta0[n + j]
+                             for j in range(r + 1)) for s in s_pre]).reshape(-1, 1)
+    return np.zeros((ns, 1))
+
+
+def _study_predictors(pred: DOBP, lech: LechappePredictor, sanz: SanzPredictor, Z: np.ndarray,
+                      wbar: np.ndarray, offs: np.ndarray, *, n: int, ns: int,
+                      delta: float) -> Callable[[str, int, ControlHistory], np.ndarray]:
+    """``predict(name, i, history)``: the prediction x_hat(t_i + Dt) of the predictor ``name``
+    of Table 5.1 at grid point i, read from the grid Z and the w_bar record (both filled in by
+    the loop)."""
+
+    def predict(name: str, i: int, hist: ControlHistory) -> np.ndarray:
+        t_i = i * delta
+        z = Z[i]
+        if name == "dobp":
+            return pred.predict_eso(z[n + 2 :], hist, t_i)
+        if name == "lechappe":
+            x_past = Z[i - ns, :n] if i >= ns else np.zeros(n)
+            return lech.predict(z[:n], x_past, hist, t_i)
+        return sanz.predict(z[:n], wbar[ns + i + offs], hist, t_i)
+
+    return predict
+
+
+def _run_loop(predict: Callable[[str, int, ControlHistory], np.ndarray], loop: str,
+              sanz: SanzPredictor, Z: np.ndarray, wbar: np.ndarray, Ed: np.ndarray,
+              Gd: np.ndarray, Kfsa: np.ndarray, *, K: int, sub: int, d: int, ns: int, n: int,
+              Ts: float, Dt: float) -> tuple[np.ndarray, ControlHistory]:
+    """Run the loop u_k = -Kfsa x_hat(t_k + Dt) (5.19) with the ``loop`` predictor over K ZOH
+    periods, filling in the grid Z and the w_bar record in place; (u, the control history)."""
+    from ..predictor import ControlHistory
+
+    history = ControlHistory(np.array([-(Dt + Dt)]), np.zeros((1, 1)), end=0.0)
+    u = np.zeros((K, 1))
+    for k in range(K):
+        i = k * sub
+        wbar[ns + i] = sanz.w_bar(Z[i, n + 2 + n :])
+        u[k] = -Kfsa @ predict(loop, i, history)
+        history = history.append(k * Ts, u[k], end=(k + 1) * Ts)
+        v = u[k - d, 0] if k >= d else 0.0
+        for j in range(sub):
+            Z[i + j + 1] = Ed @ Z[i + j] + Gd * v
+            if j < sub - 1:
+                wbar[ns + i + j + 1] = sanz.w_bar(Z[i + j + 1, n + 2 + n :])
+    wbar[ns + Z.shape[0] - 1] = sanz.w_bar(Z[-1, n + 2 + n :])
+    return u, history
 
 
 def _table_text(title: str, key: str, rows: list[dict], thesis: tuple[dict, ...]) -> str:
