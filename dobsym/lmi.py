@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NoReturn, cast
 
@@ -584,7 +585,6 @@ def lmi_observer_gain(
                           "it with a Disk or give delta)")
     if hi <= lo:  # pragma: no cover - regions refuse to be empty
         raise DesignError("the LMI region is empty")
-    dmax = -lo if math.isfinite(lo) else None
     mid = 0.5 * (lo + min(hi, 0.0)) if math.isfinite(lo) else (2 * hi if hi < 0 else -1.0)
     omega0 = max(-mid, 1e-12)
     prob = _Problem(eso, K_, region)
@@ -613,7 +613,19 @@ def lmi_observer_gain(
         sol = prob.refine(sol)
         return prob.result(sol, tuple(search))
 
-    dmax = float(dmax)  # type: ignore[arg-type]
+    best = _search_delta(prob, attempt, scalings, float(-lo), statuses)  # lo is finite here
+    return prob.result(best, tuple(search))
+
+
+def _search_delta(prob: _Problem, attempt: Callable[[float], _Solved | None],
+                  scalings: list[np.ndarray], dmax: float, statuses: list[str]) -> _Solved:
+    """The delta search of :func:`lmi_observer_gain` (Remark 3.1): maximize alpha delta over
+    delta in (0, dmax) on a geometric grid of 6 points, then by a bounded Brent search on
+    log(delta) between the neighbours of the best one; the best solve, refined once.
+
+    ``attempt(delta)`` solves (3.20) at the current scaling of ``prob`` (recording the try);
+    DesignError or SolverError (from the ``statuses`` of the failed solves) when none solves.
+    """
     grid = dmax * np.array([1e-3, 1e-2, 0.05, 0.15, 0.35, 0.7])
     # probe each candidate scaling at a small delta; keep the one certifying the largest alpha
     probes = []
@@ -652,8 +664,7 @@ def lmi_observer_gain(
 
     scipy.optimize.minimize_scalar(value, bounds=(lo_x, hi_x), method="bounded",
                                    options={"xatol": 0.03, "maxiter": 12})
-    best = prob.refine(best, passes=1)
-    return prob.result(best, tuple(search))
+    return prob.refine(best, passes=1)
 
 
 def _value(x: Any) -> np.ndarray:
