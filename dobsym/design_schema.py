@@ -233,7 +233,39 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
         if req not in top:
             raise ModelFileError(req, f"missing required table [{req}]")
     sec = {s: _section(top, s) for s in _KEYS if s}
-    mdl = sec["model"]
+    model, delay = _model(sec["model"])
+    d = sec["design"]
+    gamma = _number("design.gamma", d["gamma"], positive=True)
+    R = (None if "R" not in d else
+         _matrix("design.R", d["R"], rows=model.m, cols=model.m, rows_label=f"m = {model.m}",
+                 cols_label=f"m = {model.m}"))
+    r = int(_number("design.r", d.get("r", 0), integer=True))
+    if "law" in d and delay == 0:
+        raise ModelFileError("design.law", "only applies to a delayed model (model.delay > 0)")
+    law = _choice("design.law", d.get("law", "dobc"), LAWS)
+    observer = _observer(sec["observer"], model, r)
+    smp = sec["sampling"]
+    Ts = _number("sampling.Ts", smp["Ts"], positive=True)
+    method = _choice("sampling.method", smp.get("method", "zoh"), ("zoh", "foh"))
+    if delay > 0:
+        _check_delay_on_grid(delay, Ts)
+    lims = _saturation(sec["saturation"], model)
+    cg = sec["codegen"]
+    precision = cast(Precision, _choice("codegen.precision", cg.get("precision", "double"),
+                                        ("double", "float")))
+    pkg_name = cg.get("name", top.get("name", name))
+    try:
+        pkg_name = _check_name(pkg_name)
+    except ValueError as exc:
+        raise ModelFileError("name", str(exc)) from None
+    return DesignSpec(name=pkg_name, source=source, model=model, gamma=float(gamma), R=R, r=r,
+                      observer=observer, Ts=float(Ts), method=method, u_min=lims.get("u_min"),
+                      u_max=lims.get("u_max"), precision=precision,
+                      description=str(top.get("description", "")), text=text, law=law)
+
+
+def _model(mdl: Mapping[str, Any]) -> tuple[DisturbedModel, float]:
+    """The [model] table: the DisturbedModel (2.8)/(5.1) and its input delay h >= 0."""
     mats: dict[str, Any] = {k: _matrix(f"model.{k}", mdl[k])
                             for k in ("A", "Bu", "Bw", "Cy", "Cz") if k in mdl}
     delay = _number("model.delay", mdl.get("delay", 0.0))
@@ -246,16 +278,12 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
         word = str(exc).split()[0]
         raise ModelFileError(f"model.{word}" if word in mats else "model",
                              str(exc).removeprefix(word).strip()) from None
-    d = sec["design"]
-    gamma = _number("design.gamma", d["gamma"], positive=True)
-    R = (None if "R" not in d else
-         _matrix("design.R", d["R"], rows=model.m, cols=model.m, rows_label=f"m = {model.m}",
-                 cols_label=f"m = {model.m}"))
-    r = int(_number("design.r", d.get("r", 0), integer=True))
-    if "law" in d and delay == 0:
-        raise ModelFileError("design.law", "only applies to a delayed model (model.delay > 0)")
-    law = _choice("design.law", d.get("law", "dobc"), LAWS)
-    obs = sec["observer"]
+    return model, delay
+
+
+def _observer(obs: Mapping[str, Any], model: DisturbedModel, r: int) -> dict[str, Any]:
+    """The [observer] table: exactly one of L, poles (with structure), bandwidth or region
+    (with delta), checked against the augmented order l = n + (r+1) q and p."""
     given = [k for k in ("L", "poles", "bandwidth", "region") if k in obs]
     if len(given) != 1:
         raise ModelFileError("observer", "give exactly one of L, poles, bandwidth, region; got "
@@ -284,15 +312,15 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
                               _number("observer.delta", obs["delta"], positive=True))}
     if "structure" in obs and "poles" not in obs:
         raise ModelFileError("observer.structure", "only applies with observer.poles")
-    smp = sec["sampling"]
-    Ts = _number("sampling.Ts", smp["Ts"], positive=True)
-    method = _choice("sampling.method", smp.get("method", "zoh"), ("zoh", "foh"))
-    if delay > 0:
-        _check_delay_on_grid(delay, Ts)
+    return observer
+
+
+def _saturation(sat: Mapping[str, Any], model: DisturbedModel) -> dict[str, np.ndarray]:
+    """The [saturation] table: u_min and u_max (each optional), a number or m entries."""
     lims = {}
     for k in ("u_min", "u_max"):
-        if k in sec["saturation"]:
-            v = sec["saturation"][k]
+        if k in sat:
+            v = sat[k]
             _check_numbers(f"saturation.{k}", v)
             arr = np.broadcast_to(np.asarray(v, dtype=float), (model.m,)) if np.ndim(v) == 0 \
                 else np.asarray(v, dtype=float)
@@ -302,18 +330,7 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
             lims[k] = np.array(arr)
     if "u_min" in lims and "u_max" in lims and np.any(lims["u_min"] > lims["u_max"]):
         raise ModelFileError("saturation", "u_min must not exceed u_max")
-    cg = sec["codegen"]
-    precision = cast(Precision, _choice("codegen.precision", cg.get("precision", "double"),
-                                        ("double", "float")))
-    pkg_name = cg.get("name", top.get("name", name))
-    try:
-        pkg_name = _check_name(pkg_name)
-    except ValueError as exc:
-        raise ModelFileError("name", str(exc)) from None
-    return DesignSpec(name=pkg_name, source=source, model=model, gamma=float(gamma), R=R, r=r,
-                      observer=observer, Ts=float(Ts), method=method, u_min=lims.get("u_min"),
-                      u_max=lims.get("u_max"), precision=precision,
-                      description=str(top.get("description", "")), text=text, law=law)
+    return lims
 
 
 def load_design_file(path: str | os.PathLike[str]) -> DesignSpec:
