@@ -49,7 +49,7 @@ def _timed(fn, repeat: int = 1) -> tuple[float, object]:
 def _segment_function(case, ctl, integrator: str, substeps: int, compile: bool) -> ca.Function:
     """The plant integration over one period as dobsym.simulate builds it (time scaled to
     [0, 1], p = (u, t0, h), the same quadratures), compiled as the loop is."""
-    from dobsym._simulate import _jit, _segment
+    from dobsym._simloop import jit, segment
 
     x, ua = ca.SX.sym("x", 3), ca.SX.sym("ua", 1)
     t0, h, tau = ca.SX.sym("t0"), ca.SX.sym("h"), ca.SX.sym("tau")
@@ -60,9 +60,9 @@ def _segment_function(case, ctl, integrator: str, substeps: int, compile: bool) 
     dae = {"x": x, "p": ca.vertcat(ua, t0, h), "t": tau, "ode": ode, "quad": quad}
     opts = ({"abstol": 1e-10, "reltol": 1e-8, "max_num_steps": 100000,
              "disable_internal_warnings": True} if integrator == "cvodes" else {})
-    seg = _segment(dae, integrator, opts, substeps)
+    seg = segment(dae, integrator, opts, substeps)
     if compile:
-        seg, _, _, why = _jit(seg, "gcc")
+        seg, _, _, why = jit(seg, "gcc")
         if why is not None:
             raise RuntimeError(why)
     return seg

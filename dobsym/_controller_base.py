@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._linalg import zoh
-from ._validation import as_vector, check_instance
+from ._validation import as_vector, check_instance, samples_of
 from .errors import ModelError
 from .model import DisturbedModel
 from .observer import ESO, DiscreteObserver
@@ -189,8 +189,8 @@ class SampledController:
         """The design model's input delay h in samples (ModelError if not a whole number)."""
         Ts = self.sampled_parts("plant_delay_samples")[2]
         h = self.model.delay
-        d = int(round(h / Ts))
-        if abs(d * Ts - h) > 1e-9 * max(Ts, h):
+        d = samples_of(h, Ts)
+        if d is None:
             raise ModelError(f"the input delay h = {h:g} of the design model is not a whole "
                              f"number of samples Ts = {Ts:g} ({h / Ts:.6g} samples)")
         return d

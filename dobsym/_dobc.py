@@ -22,7 +22,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._validation import as_estimates, as_matrix, check_instance, check_nonneg_int
+from ._validation import as_estimates, as_matrix, check_instance, check_int
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
 
@@ -331,7 +331,7 @@ def _check_dobc_inputs(model: DisturbedModel, gamma: float, R: ArrayLike | None,
         raise ModelError(f"gamma must be a positive real number; got {gamma!r}") from exc
     if not np.isfinite(g) or g <= 0:
         raise ModelError(f"gamma must be finite and > 0; got {gamma!r}")
-    r_ = check_nonneg_int("r", r)
+    r_ = check_int("r", r)
     m = model.m
     if R is None:
         R_ = np.eye(m)

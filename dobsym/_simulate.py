@@ -52,7 +52,6 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._controller import Controller
 from ._controller_base import SampledController, check_controller, limits
 from ._simloop import LoopRun, LoopSpec, build_loop, resolve_compiler, run_loop
 from ._validation import as_matrix, as_vector, check_choice, check_int, check_positive
@@ -535,7 +534,7 @@ def _diverged(run: _Run, result: SimulationResult, failure: str | None,
 
 def simulate(
     plant: object,
-    controller: Controller,
+    controller: SampledController,
     *,
     t_final: float,
     x0: ArrayLike | None = None,

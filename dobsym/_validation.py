@@ -1,9 +1,10 @@
 """The validation helpers of dobsym: one per kind of check, each naming the argument.
 
 ``as_matrix`` / ``as_vector`` (shapes, finiteness: :class:`ModelError`, naming the matrix and both
-shapes), ``check_finite`` / ``check_positive`` (real numbers), ``check_int`` /
-``check_nonneg_int`` (integers), ``check_choice`` (closed option sets: :class:`OptionError`
-listing the choices) and ``check_instance`` (argument kinds: :class:`ArgumentTypeError`).
+shapes), ``check_finite`` / ``check_positive`` (real numbers), ``check_int`` (integers),
+``check_choice`` (closed option sets: :class:`OptionError` listing the choices),
+``check_instance`` (argument kinds: :class:`ArgumentTypeError`) and ``samples_of`` (a duration
+on the sample grid).
 Every error is a :class:`~dobsym.DobsymError` (see :mod:`dobsym.errors`).
 """
 
@@ -20,7 +21,7 @@ from .errors import ArgumentTypeError, ModelError, OptionError
 _T = TypeVar("_T")
 
 __all__ = ["as_estimates", "as_matrix", "as_vector", "check_choice", "check_finite",
-           "check_instance", "check_int", "check_positive", "check_nonneg_int"]
+           "check_instance", "check_int", "check_positive", "samples_of"]
 
 
 def as_matrix(
@@ -206,9 +207,11 @@ def check_positive(
     return v
 
 
-def check_nonneg_int(name: str, value: object, *, error: type[Exception] = ModelError) -> int:
-    """Return ``value`` as an int >= 0 (bools and non-integral floats are refused)."""
-    return check_int(name, value, minimum=0, error=error)
+def samples_of(value: float, Ts: float) -> int | None:
+    """``value / Ts`` when ``value`` is a whole number of sample times (to 1e-9 relative), else
+    None: the one test of "on the sample grid" (input delays, prediction horizons)."""
+    k = int(round(value / Ts))
+    return k if abs(k * Ts - value) <= 1e-9 * max(Ts, value) else None
 
 
 def _lbl(label: str) -> str:

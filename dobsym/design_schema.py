@@ -71,7 +71,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from ._validation import as_matrix
+from ._validation import as_matrix, samples_of
 from .codegen import Precision, _check_name
 from .errors import ModelError
 from .model import DisturbedModel
@@ -357,8 +357,7 @@ def load_design_file(path: str | os.PathLike[str]) -> DesignSpec:
 
 def _check_delay_on_grid(h: float, Ts: float) -> None:
     """The sampled DOBP (Sec. 5.3) needs h = d Ts with d a whole number."""
-    d = int(round(h / Ts))
-    if abs(d * Ts - h) > 1e-9 * max(Ts, h):
+    if samples_of(h, Ts) is None:
         raise ModelFileError(
             "model.delay", f"the input delay h = {h:g} is not a whole number of sample times "
             f"sampling.Ts = {Ts:g} ({h / Ts:.6g} samples); the sampled DOBP (Sec. 5.3) needs h "

@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._linalg import hold_integrals
 from ._placement import (
     _as_list,
     _balanced_obsv,
@@ -34,7 +35,7 @@ from ._placement import (
     _place_mimo,
     _place_siso,
 )
-from ._validation import check_instance, check_nonneg_int
+from ._validation import check_instance, check_int
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
 
@@ -158,7 +159,7 @@ class ESO:
 
     def __init__(self, model: DisturbedModel, r: int) -> None:
         check_instance("model", model, DisturbedModel)
-        r_ = check_nonneg_int("r", r)
+        r_ = check_int("r", r)
         n, m, q, p = model.n, model.m, model.q, model.p
         nd = (r_ + 1) * q
         l = n + nd
@@ -450,8 +451,6 @@ def _discretize(eso: ESO, L: ArrayLike | ObserverGain, Ts: float,
                 method: str = "zoh") -> DiscreteObserver:
     """Exact discretization of the ESO (3.17a) by block-matrix exponentials (Van Loan); public
     as :meth:`ESO.discretize`."""
-    import scipy.linalg
-
     from ._validation import check_choice, check_positive
 
     L_ = _check_gain(eso, L)
@@ -459,17 +458,8 @@ def _discretize(eso: ESO, L: ArrayLike | ObserverGain, Ts: float,
     check_choice("method", method, ("zoh", "foh"))
     F = eso.A - L_ @ eso.C
     B = np.hstack([eso.Bu, L_])
-    l, nb = F.shape[0], B.shape[1]
-    # expm([[F, B, 0], [0, 0, I/T], [0, 0, 0]] T) = [[Phi, G1, G2], ...]:
-    # G1 = int_0^T e^{F s} ds B, G2 = int_0^T e^{F (T - s)} (s / T) ds B.
-    M = np.zeros((l + 2 * nb, l + 2 * nb))
-    M[:l, :l] = F * T
-    M[:l, l : l + nb] = B * T
-    M[l : l + nb, l + nb :] = np.eye(nb)
-    E = scipy.linalg.expm(M)
-    Phi = E[:l, :l]
-    G1 = E[:l, l : l + nb]
-    G2 = E[:l, l + nb :]
+    # G1 = int_0^T e^{F s} ds B, G2 = int_0^T e^{F (T - s)} (s / T) ds B (_linalg, Van Loan)
+    Phi, G1, G2 = hold_integrals(F, B, T, what="the sampled ESO (3.17a)")
     m = eso.m
     Gu = G1[:, :m]
     Gamma_1 = G1[:, m:]

@@ -39,8 +39,9 @@ from ._validation import (
     as_vector,
     check_finite,
     check_instance,
-    check_nonneg_int,
+    check_int,
     check_positive,
+    samples_of,
 )
 from .errors import ModelError
 from .model import DisturbedModel
@@ -410,8 +411,8 @@ class DOBP:
         Dt, h = self.horizon, self.delay
 
         def whole(name: str, v: float) -> int:
-            k = int(round(v / T))
-            if abs(k * T - v) > 1e-9 * max(T, v):
+            k = samples_of(v, T)
+            if k is None:
                 raise ModelError(
                     f"inconsistent delay: {name} = {v:g} is not a whole number of samples "
                     f"Ts = {T:g} ({v / T:.6g} samples); the sampled predictor needs both Dt and "
@@ -513,7 +514,7 @@ def dobp(model: DisturbedModel, horizon: float, *, r: int) -> DOBP:
     """
     model = _check_model(model)
     Dt = _check_horizon(horizon)
-    r_ = check_nonneg_int("r", r)
+    r_ = check_int("r", r)
     n, q = model.n, model.q
     E = chain_exponential(model.A, model.Bw, r_, Dt)
     Psi = _frozen(E)
@@ -660,8 +661,8 @@ def sanz_predictor(
     Taylor future-disturbance estimate of order r and the trapezoidal rule on ``intervals``."""
     model = _check_model(model)
     Dt = _check_horizon(horizon)
-    r_ = check_nonneg_int("r", r)
-    N = check_nonneg_int("intervals", intervals)
+    r_ = check_int("r", r)
+    N = check_int("intervals", intervals)
     if N < 1:
         raise ModelError(f"intervals must be >= 1; got {intervals!r}")
     ctrl = _ControlIntegral.build(model, Dt)

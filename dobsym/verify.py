@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 
 from ._controller_base import SampledController, check_controller
 from ._linalg import zoh
-from ._validation import as_vector, check_choice, check_instance, check_nonneg_int
+from ._validation import as_vector, check_choice, check_instance, check_int
 from .codegen import STRICT_CFLAGS, CPackage, Precision, _fill, _template, generate_c
 from .errors import CBuildError, DesignError, ModelError
 
@@ -127,7 +127,7 @@ def record_trace(
     periods per horizon in every channel.
     """
     ctrl = check_controller(controller, "record_trace")
-    N = check_nonneg_int("steps", steps)
+    N = check_int("steps", steps)
     if N == 0:
         raise ModelError("steps must be at least 1; got 0")
     step, _, Ts = ctrl.sampled_parts("record_trace")

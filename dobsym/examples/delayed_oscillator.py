@@ -19,9 +19,10 @@ from typing import TYPE_CHECKING, Literal
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike
 
+from .._linalg import zoh
+from .._validation import samples_of
 from ..errors import ModelError
 from ._base import CaseStudy, build_case
 
@@ -242,7 +243,7 @@ def predictor_study(
 def _check_study_args(loop: str, eso_start: str, sanz_prehistory: str, horizon: float,
                       Omega: float, T: float, substeps: int) -> tuple[float, float, float, int]:
     """The option checks of :func:`predictor_study` and its (Dt, Omega, T, substeps)."""
-    from .._validation import check_choice, check_nonneg_int, check_positive
+    from .._validation import check_choice, check_int, check_positive
 
     check_choice("loop", loop, PREDICTORS)
     check_choice("eso_start", eso_start, ("exact", "zero"))
@@ -250,7 +251,7 @@ def _check_study_args(loop: str, eso_start: str, sanz_prehistory: str, horizon: 
     Dt = check_positive("horizon", horizon)
     Om = float(Omega)
     T_end = check_positive("T", T)
-    sub = check_nonneg_int("substeps", substeps)
+    sub = check_int("substeps", substeps)
     if sub < 1:
         raise ModelError(f"substeps must be >= 1; got {substeps!r}")
     return Dt, Om, T_end, sub
@@ -259,8 +260,8 @@ def _check_study_args(loop: str, eso_start: str, sanz_prehistory: str, horizon: 
 def _study_grid(Dt: float, Ts: float, sub: int, intervals: int) -> tuple[int, float, int, int]:
     """The delay in ZOH periods d, the grid step Ts / substeps, the grid steps per horizon and
     per trapezoid interval of Sanz et al.; ModelError when Dt or Dt / intervals is off grid."""
-    d = int(round(Dt / Ts))
-    if abs(d * Ts - Dt) > 1e-9:
+    d = samples_of(Dt, Ts)
+    if d is None:
         raise ModelError(f"the study needs Dt = h on the ZOH grid Ts = {Ts:g}; got {Dt:g}")
     delta = Ts / sub
     ns = int(round(Dt / delta))  # grid steps per horizon
@@ -288,11 +289,8 @@ def _joint_exponential(model: DisturbedModel, eso: ESO, F: np.ndarray, L_: np.nd
     Bz = np.zeros((nz, 1))
     Bz[:n] = model.Bu
     Bz[n + 2 :] = eso.Bu
-    M = np.zeros((nz + 1, nz + 1))
-    M[:nz, :nz] = Az * delta
-    M[:nz, nz:] = Bz * delta
-    E = scipy.linalg.expm(M)
-    return E[:nz, :nz], E[:nz, nz]
+    Ed, Gd = zoh(Az, Bz, delta, what="the joint plant, disturbance and ESO system")
+    return Ed, Gd[:, 0]
 
 
 def _sanz_prehistory(kind: str, eta0: np.ndarray, Dt: float, delta: float, *, ns: int, n: int,
