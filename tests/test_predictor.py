@@ -622,3 +622,14 @@ def test_dobp_observer_gain_is_lemma_3_4_1_with_psi():
     assert np.linalg.eigvalsh(M / np.outer(s, s)).max() < 1e-9
     with pytest.raises(TypeError, match="predictor must be a DOBP"):
         dobsym.dobp_observer_gain(eso, dobsym.lmi.Disk(0, 40))
+
+
+def test_reproduce_writes_markdown_tables_with_the_printed_thesis_values(reproduced):
+    # issue 12 (newcomer friction): the tables are Markdown as well as JSON, and the thesis'
+    # figures are printed as printed (21.03 of Table 5.3, not re-rounded to 21)
+    out, text, _ = reproduced
+    md = (out / "tables.md").read_text()
+    assert md.strip() == text.strip()
+    assert md.count("\n|---") == 2  # Tables 5.2 and 5.3
+    assert "/ 21.03" in md and "/ 0.6 " in md + " " and "/ 1.12" in md
+    assert "max ||x(t + Dt) - x_hat(t + Dt)||_2" in md  # what the metric is

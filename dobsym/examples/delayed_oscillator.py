@@ -351,18 +351,24 @@ def _run_loop(predict: Callable[[str, int, ControlHistory], np.ndarray], loop: s
 
 
 def _table_text(title: str, key: str, rows: list[dict], thesis: tuple[dict, ...]) -> str:
-    head = f"{key:<6}" + "".join(f"{p + ' (dobsym / thesis)':<30}" for p in PREDICTORS)
-    lines = [title, head]
-    for row, ref in zip(rows, thesis, strict=True):
-        cells = "".join(f"{f'{row[p]:.4g} / {ref[p]:.3g}':<30}" for p in PREDICTORS)
-        lines.append(f"{row[key]:<6g}{cells}")
-    return "\n".join(lines)
+    """A Markdown table of dobsym's errors beside the thesis' (printed as in the thesis)."""
+    from .maglev import markdown_table
+
+    cells = [[f"{row[key]:g}", *[f"{row[p]:.4g} / {ref[p]:g}" for p in PREDICTORS]]
+             for row, ref in zip(rows, thesis, strict=True)]
+    return f"{title}\n\n" + markdown_table(
+        [key, *[f"{_PREDICTOR_LABELS[p]} (dobsym / thesis)" for p in PREDICTORS]], cells)
+
+
+_PREDICTOR_LABELS = {"dobp": "DOBP (5.16)", "lechappe": "Léchappé et al. 2015",
+                     "sanz": "Sanz et al. 2016"}
 
 
 def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = None) -> str:
     """Reproduce Tables 5.2-5.3 and Fig. 5.1 of Sec. 5.4 into ``out_dir``.
 
-    Writes ``tables.json`` ({"table_5_2": [...], "table_5_3": [...]}, computed values only),
+    Writes ``tables.md`` (the printed tables, Markdown), ``tables.json`` ({"table_5_2": [...],
+    "table_5_3": [...]}, computed values only),
     ``fig_5_1.png`` and, when the LMI module is available, ``lmi_design.json`` (the ESO gain
     designed here with the disk of radius 40 and its table figures). Returns the printed tables
     beside the thesis' values.
@@ -390,7 +396,10 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     t52 = [row(r["Omega"], r["Dt"]) for r in THESIS_TABLE_5_2]
     t53 = [row(r["Omega"], r["Dt"]) for r in THESIS_TABLE_5_3]
     (out / "tables.json").write_text(json.dumps({"table_5_2": t52, "table_5_3": t53}, indent=2))
-    text = [
+    text = ["Prediction errors max ||x(t + Dt) - x_hat(t + Dt)||_2 over t + Dt in [Dt, 15] s, "
+            "the loop u = -[45, 18] x_hat(t + Dt) (5.19) driven by the DOBP, ZOH of 0.05 s, "
+            "continuous ESO (r = 3, the L printed in Sec. 5.4).",
+            "",
         _table_text("Table 5.2: max ||x(t+Dt) - x_hat(t+Dt)||, Dt = h = 0.5", "Omega", t52,
                     THESIS_TABLE_5_2),
         "",
@@ -424,6 +433,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     lmi_text = _lmi_design(out)
     if lmi_text:
         text += ["", lmi_text]
+    (out / "tables.md").write_text("\n".join(text) + "\n", encoding="utf-8")
     report(1.0, "done")
     return "\n".join(text)
 

@@ -322,6 +322,24 @@ _METRIC_COLS = (("peak_glucose", "peak [mg/dl]"), ("min_glucose", "min [mg/dl]")
                 ("min_insulin", "min u_I [uU/min]"), ("max_insulin", "max u_I [uU/min]"))
 
 
+def _legend() -> str:
+    """What the columns of the glucose table mean and the conventions used (printed below)."""
+    meals = ", ".join(f"{g:g} g at {t / 60:g} h" for t, g in GLUCOSE_MEALS)
+    return "\n".join([
+        f"Run: 24 h from the steady state of (3.26), plasma glucose v4 sampled every "
+        f"{GLUCOSE_TS:g} min; unannounced meals {meals}.",
+        "Meal convention (3.27), read literally: d(t) = C_H / (V_G tau_m^2) (t - t_meal) "
+        "exp(-(t - t_meal) / tau_m) mg/dl/min with C_H in grams of CHO, V_G = 0.123, tau_m = "
+        "47 min (about 3.2 mg/dl/min at the peak of a 50 g meal).",
+        "- peak / min: of v4 over the day (mg/dl); 70-180: % of the 5-min samples in range; "
+        ">250 / <54: minutes above / below (samples x 5 min).",
+        "- insulin [U]: int u_I dt over the day of the applied infusion, basal included "
+        "(u_op = the basal rate of the steady state) — not only the correction.",
+        "- min / max u_I: of the applied infusion (uU/min), u_I >= 0 except in the run "
+        "\"without u_I >= 0\".",
+    ])
+
+
 def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = None) -> str:
     """Reproduce Sec. 3.6: Figs. 3.5-3.6 and the metrics table into ``out_dir``.
 
@@ -351,7 +369,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     text = ("Glucose control, thesis Sec. 3.6 (model (3.26), patient 1, 24 h, meals at 8, 14, "
             "22 h)\n\nESO gain by the LMI of Lemma 3.4.1 (disk of radius 0.5):\n\n"
             + table_of(st) + "\n\nSecond run, with the L printed in Sec. 3.6.1:\n\n"
-            + table_of(st_thesis))
+            + table_of(st_thesis) + "\n\n" + _legend())
     (out / "glucose_metrics.md").write_text(text + "\n")
     data = [{"observer": obs, "controller": n, **dict(study.metrics[n])}
             for obs, study in (("lmi", st), ("thesis_L", st_thesis)) for n in study.results]

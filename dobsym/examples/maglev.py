@@ -387,6 +387,25 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+def _legend() -> str:
+    """What the columns of the MAGLEV table mean (printed below it)."""
+    horizons = ", ".join(f"{k} {v:g} s" for k, v in MAGLEV_SCENARIOS.items())
+    return "\n".join([
+        "Metrics (nonlinear plant, every 1 ms sample of the run):",
+        "- dG: air-gap deviation |G - G_0| from the operating gap G_0; dV: applied voltage "
+        "deviation |V_c - V_c0|.",
+        f"- peak = max over the run; RMS = sqrt((1/T) int x^2 dt) over the whole run length T "
+        f"({horizons}).",
+        "- cost (2.9) = int z'z + gamma u'Ru dt over the run, z = [dI, dz_dot, dG], gamma = "
+        "0.1, R = 1 (Sec. 3.5.2).",
+        "- observer L: \"decoupled\" = ESO.place(structure=\"decoupled\") at the 12 poles of the "
+        "printed L (the structure of Sec. 3.5.3); \"thesis\" = the L printed in Sec. 3.5.3; "
+        "\"full\" = the generic MIMO placement of the same poles.",
+        f"- \"lost levitation\": the gap left [{1e3 * GAP_BOUNDS[0]:g}, {1e3 * GAP_BOUNDS[1]:g}] "
+        "mm (the ball hit the magnet, gap < 1 mm, or fell); the run stops there.",
+    ])
+
+
 def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = None) -> str:
     """Reproduce Sec. 3.5.3: Figs. 3.3-3.4 and the metrics table into ``out_dir``.
 
@@ -423,7 +442,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     table = markdown_table(["scenario", "observer L", "controller",
                             *[h for _, h in _METRIC_COLS]], rows)
     text = ("MAGLEV, thesis Sec. 3.5.3 (nonlinear plant (3.22), ESO r = 2, Ts = 1 ms)\n\n"
-            + table)
+            + table + "\n\n" + _legend())
     (out / "maglev_metrics.md").write_text(text + "\n")
     (out / "maglev_metrics.json").write_text(json.dumps(data, indent=2) + "\n")
     report(1.0, "done")
