@@ -143,6 +143,11 @@ class Controller(SampledController):
             state="size of the carried observer state eta (l = n + (r+1) q)",
         )
 
+    def with_gain(self, K: ArrayLike) -> Controller:
+        """The same controller (observer, sampling, limits) with the feedback gain ``K``."""
+        return controller(K, self.eso, self.L, Ts=self.Ts, method=self.method,
+                          u_min=self.u_min, u_max=self.u_max)
+
     def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
                        eps: float) -> tuple[np.ndarray, np.ndarray]:
         """First-order round-off bound of the step along a trace (see
@@ -410,6 +415,11 @@ class PredictorController(SampledController):
             "own) with this controller step (limits inactive): `controller.sampled_loop()`.",
             "",
         )
+
+    def with_gain(self, K: ArrayLike) -> PredictorController:
+        """The same controller (ESO, DOBP, sampling, limits) with the feedback gain ``K``."""
+        return predictor_controller(self.predictor, self.eso, self.L, K, Ts=self.Ts,
+                                    method=self.method, u_min=self.u_min, u_max=self.u_max)
 
     def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
                        eps: float) -> tuple[np.ndarray, np.ndarray]:

@@ -173,6 +173,10 @@ class SampledController:
         trace of carried states, samples and previous inputs: (bound on u, on eta_next)."""
         raise NotImplementedError
 
+    def with_gain(self, K: ArrayLike) -> SampledController:  # pragma: no cover - abstract
+        """The same controller (observer, sampling, limits) with another feedback gain K."""
+        raise NotImplementedError
+
     def sampled_parts(self, what: str) -> tuple[ca.Function, DiscreteObserver, float]:
         """``(step, discrete, Ts)``, or a ModelError naming ``what`` for a continuous-time
         controller."""

@@ -36,6 +36,7 @@ import numpy as np
 from ._controller import SampledController, controller, predictor_controller
 from ._dobc import DOBC, dobc
 from .codegen import CPackage, generate_c
+from .design_report import OrderComparison, order_comparison, order_figure, order_report
 from .design_schema import DesignSpec, ModelFileError
 from .errors import DesignError
 from .lmi import Disk, HalfPlane, LMIRegion, ObserverLMI, Sector, lmi_observer_gain
@@ -70,6 +71,7 @@ class DesignResult:
     verification: CVerification | None
     files: tuple[Path, ...]
     observer_lmi: ObserverLMI | None = None
+    orders: OrderComparison | None = None
 
 
 # ----------------------------------------------------------------------------- design
@@ -217,6 +219,13 @@ def _constant(e: np.ndarray) -> Callable[[float], np.ndarray]:
     return lambda t: e
 
 
+def _response_steps(spec: DesignSpec, sampled_eigs: np.ndarray) -> int:
+    """Samples of the response plots: 10 time constants of the slowest sampled mode."""
+    slow = min(np.min(np.abs(np.log(np.abs(sampled_eigs[np.abs(sampled_eigs) > 0])))),
+               1.0) / spec.Ts
+    return int(np.clip(np.ceil(10.0 / max(slow, 1e-12) / spec.Ts), 50, 4000))
+
+
 def _plots(res: DesignResult, folder: Path) -> list[Path]:
     import matplotlib
 
@@ -225,9 +234,7 @@ def _plots(res: DesignResult, folder: Path) -> list[Path]:
 
     ctrl, spec = res.controller, res.spec
     m = spec.model
-    slow = min(np.min(np.abs(np.log(np.abs(res.sampled_eigs[np.abs(res.sampled_eigs) > 0])))),
-               1.0) / spec.Ts
-    N = int(np.clip(np.ceil(10.0 / max(slow, 1e-12) / spec.Ts), 50, 4000))
+    N = _response_steps(spec, res.sampled_eigs)
     q_shown = min(m.q, 4)
     fig, axes = plt.subplots(2, q_shown, figsize=(4.2 * q_shown, 6), squeeze=False,
                              sharex=True)
@@ -286,7 +293,10 @@ def _plots(res: DesignResult, folder: Path) -> list[Path]:
     p2 = folder / "poles.png"
     fig.savefig(p2, dpi=110)
     plt.close(fig)
-    return [p1, p2]
+    if res.orders is None:
+        return [p1, p2]
+    return [p1, p2, order_figure(res.orders, folder / "r_choice.png",
+                                 title=f"{spec.name}: the choice of r (design model)")]
 
 
 def _fmt(a: np.ndarray) -> str:
@@ -325,6 +335,7 @@ def _report(res: DesignResult) -> str:
         f"spectral radius {res.spectral_radius:.8f} (< 1: stable)",
         "",
         *ctrl.describe().notes,
+        *order_report(res.orders, spec.r),
         "## Responses",
         "",
         "![disturbance step response](response.png)",
@@ -386,7 +397,9 @@ def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: boo
         res = DesignResult(spec=spec, design=design, eso=eso, L=L, controller=ctrl,
                            observer_poles=poles, sampled_eigs=eigs,
                            spectral_radius=float(np.max(np.abs(eigs))), out_dir=out,
-                           package=pkg, verification=ver, files=(), observer_lmi=lmi)
+                           package=pkg, verification=ver, files=(), observer_lmi=lmi,
+                           orders=order_comparison(ctrl, spec.r,
+                                                   min(_response_steps(spec, eigs), 1500)))
         figs = _plots(res, tmp)
         (tmp / "design.json").write_text(json.dumps(_design_json(res), indent=2) + "\n",
                                          encoding="utf-8")
