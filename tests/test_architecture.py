@@ -18,6 +18,7 @@ PKG = Path(dobsym.__file__).resolve().parent
 LAYERS: dict[str, int] = {
     # 0: foundations
     "errors": 0, "_validation": 0, "_linalg": 0, "_version": 0,
+    "templates": 0,  # package data: the C templates (codegen/templates in the source tree)
     # 1: model
     "model": 1, "plant": 1,
     # 2: design
