@@ -35,3 +35,16 @@ def test_the_dobc_example_prints_the_computed_gains():
     runner = doctest.DocTestRunner(optionflags=FLAGS)
     runner.run(tests[0])
     assert runner.failures == 0
+
+
+def test_help_reaches_every_public_docstring():
+    # issue 12: help(dobsym.simulate) used to land on a module shadowed by the function
+    import inspect
+    import pydoc
+
+    for name in dobsym.__all__:
+        obj = getattr(dobsym, name)
+        doc = inspect.getdoc(obj)
+        assert doc, f"dobsym.{name} has no docstring"
+        if inspect.isfunction(obj) or inspect.isclass(obj):
+            assert doc.splitlines()[0] in pydoc.render_doc(obj, renderer=pydoc.plaintext), name
