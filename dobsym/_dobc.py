@@ -28,7 +28,7 @@ from .model import DisturbedModel
 
 __all__ = ["DOBC", "dobc", "rejection_gain", "check_stabilizable", "check_detectable"]
 
-_RANK_TOL = 1e-9
+_EPS = float(np.finfo(float).eps)
 
 
 def _fmt_mode(lam: complex) -> str:
@@ -37,39 +37,78 @@ def _fmt_mode(lam: complex) -> str:
     return f"{lam.real:.6g}{lam.imag:+.6g}j"
 
 
-def _pbh_rank_deficient(lam: complex, M: np.ndarray, N: np.ndarray, scale: float) -> bool:
-    """True when [lam I - M, N] loses rank (Popov-Belevitch-Hautus test)."""
-    k = M.shape[0]
-    sv = np.linalg.svd(np.hstack([lam * np.eye(k) - M, N.astype(complex)]), compute_uv=False)
-    return bool(sv[-1] <= _RANK_TOL * scale)
+def _balance_pair(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(D^-1 A D, D^-1 B E): A balanced by a diagonal similarity (LAPACK gebal, no
+    permutation) and the columns of B scaled to unit norm. Neither changes which modes are
+    controllable; both make the rank decisions below independent of the units of the states
+    and inputs."""
+    if A.shape[0] > 1:
+        Ab, (s, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    else:
+        Ab, s = A.copy(), np.ones(1)
+    Bb = B / s[:, None]
+    norms = np.linalg.norm(Bb, axis=0)
+    Bb = Bb / np.where(norms > 0, norms, 1.0)
+    return np.asarray(Ab, dtype=float), Bb
 
 
-def _unstable_block(A: np.ndarray, B: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Project (A, B) on the quotient by A's stable invariant subspace.
+def uncontrollable_block(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """The block A_uc of the controllability staircase (Kalman decomposition) of (A, B):
+    its eigenvalues are the uncontrollable modes (an empty 0 x 0 array when (A, B) is
+    controllable).
 
-    With the ordered real Schur form A = U T U^T, stable eigenvalues (Re < -tol) first,
-    T = [[T11, T12], [0, T22]], the left eigenvectors of T for the eigenvalues of T22 are
-    [0, w2]: a mode of T22 is uncontrollable for (A, B) iff it is for (T22, (U^T B)_2). This
-    keeps the PBH tests to the (usually few) modes that matter.
+    Orthogonal staircase (Van Dooren 1981, Varga) on the balanced pair (:func:`_balance_pair`):
+    at each step an SVD of the current input block decides its rank and Householder reflectors
+    (applied to the remaining block only) split off the reached states; the next input block
+    is the coupling of the reached states into the rest. A singular value counts as zero below
+    the rounding level of the step, ``10 n eps`` times the norm of the block it came from (B
+    for the first step, A after): a rank is lost only where the pair is within rounding of an
+    uncontrollable one, whatever the spread of the modes. O(n^3) in all (each reflector is
+    O(n^2), and at most n + m of them are applied).
     """
-    T, U, k = scipy.linalg.schur(A, output="real", sort=lambda re, im: re < -tol)
-    return T[k:, k:], (U.T @ B)[k:, :]
+    n = A.shape[0]
+    M, N = _balance_pair(A, B)
+    tol_a = 10 * n * _EPS * float(np.linalg.norm(M, "fro"))
+    tol = 10 * n * _EPS * float(np.linalg.norm(N, 2)) if N.size else 0.0
+    while M.shape[0] and N.size:
+        U, sv, _ = np.linalg.svd(N, full_matrices=False)
+        rho = int(np.sum(sv > tol))
+        if rho == 0:
+            break
+        (h, tau), _ = scipy.linalg.qr(U[:, :rho], mode="raw")
+        for j in range(rho):  # M <- H_j M H_j, H_j = I - tau_j v_j v_j^T
+            v = np.concatenate([[1.0], h[j + 1 :, j]])
+            t = float(tau[j])
+            M[j:, :] -= t * np.outer(v, v @ M[j:, :])
+            M[:, j:] -= t * np.outer(M[:, j:] @ v, v)
+        N, M, tol = M[rho:, :rho].copy(), M[rho:, rho:].copy(), tol_a
+    return M
 
 
 def check_stabilizable(A: np.ndarray, B: np.ndarray, *, what: str = "(A, Bu)") -> None:
-    """Raise :class:`DesignError` naming the first uncontrollable mode with Re >= 0 (PBH test)."""
-    scale = max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)))
-    T22, B2 = _unstable_block(A, B, 1e-9 * scale)
-    for lam in np.linalg.eigvals(T22) if T22.size else ():
-        if _pbh_rank_deficient(lam, T22, B2, scale):
-            raise DesignError(
-                f"{what} is not stabilizable (Assumption 3.1): the mode at "
-                f"lambda = {_fmt_mode(lam)} is uncontrollable and not stable"
-            )
+    """Raise :class:`DesignError` naming the most unstable uncontrollable mode with Re >= 0.
+
+    The uncontrollable modes are the eigenvalues of the staircase block
+    :func:`uncontrollable_block` (scale-aware: balanced pair, rounding-level rank decisions);
+    a mode counts as stable when Re < -1e-9 |lambda| (beyond rounding of the balanced A).
+    """
+    Auc = uncontrollable_block(A, B)
+    if not Auc.size:
+        return
+    floor = 10 * A.shape[0] * _EPS * float(np.linalg.norm(_balance_pair(A, B)[0], "fro"))
+    lam = np.linalg.eigvals(Auc)
+    bad = [z for z in lam if z.real >= -(1e-9 * abs(z) + floor)]
+    if bad:
+        z = max(bad, key=lambda v: (v.real, abs(v.imag)))
+        raise DesignError(
+            f"{what} is not stabilizable (Assumption 3.1): the mode at "
+            f"lambda = {_fmt_mode(complex(z))} is uncontrollable and not stable"
+        )
 
 
 def check_detectable(A: np.ndarray, C: np.ndarray, *, what: str = "(A, Cz)") -> None:
-    """Raise :class:`DesignError` naming the first unobservable mode with Re >= 0 (PBH test)."""
+    """Raise :class:`DesignError` naming the most unstable unobservable mode with Re >= 0
+    (the dual of :func:`check_stabilizable`)."""
     try:
         check_stabilizable(A.T, C.T, what=what)
     except DesignError as exc:

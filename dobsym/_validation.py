@@ -16,12 +16,40 @@ from typing import Any, Literal, TypeVar, cast, overload
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import ArgumentTypeError, ModelError, OptionError
+from .errors import ArgumentTypeError, DesignError, ModelError, OptionError
 
 _T = TypeVar("_T")
 
-__all__ = ["as_estimates", "as_matrix", "as_vector", "check_choice", "check_finite",
-           "check_instance", "check_int", "check_positive", "samples_of"]
+__all__ = ["as_array", "as_estimates", "as_matrix", "as_vector", "check_all_finite",
+           "check_choice", "check_finite", "check_instance", "check_int", "check_positive",
+           "samples_of"]
+
+
+def as_array(name: str, value: object, *, error: type[Exception] = ModelError,
+             what: str = "array") -> np.ndarray:
+    """Return ``value`` as a real float array of any shape (finiteness not checked), or raise
+    ``error`` naming it: strings, ragged or object input and complex entries are refused
+    (never a numpy conversion error, never a ``ComplexWarning`` that drops the imaginary part).
+    """
+    if isinstance(value, (str, bytes)):
+        raise error(f"{name} must be a real {what} of numbers; got the string {value!r:.60}")
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # numpy raises many things on ragged input
+        raise error(f"{name} must be a real {what}; could not convert it ({exc})") from None
+    if arr.dtype == object:
+        try:
+            arr = np.asarray(arr.tolist(), dtype=complex) if arr.size else arr.astype(float)
+        except (TypeError, ValueError):
+            raise error(f"{name} must be a real {what} of numbers; got an object array "
+                        "(ragged, or not numbers)") from None
+    if np.iscomplexobj(arr):
+        if np.any(np.imag(arr) != 0):
+            raise error(f"{name} must be real; got complex entries")
+        arr = np.real(arr)
+    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        raise error(f"{name} must be a real {what} of numbers; got dtype {arr.dtype}")
+    return arr.astype(float)
 
 
 def as_matrix(
@@ -41,19 +69,7 @@ def as_matrix(
     with ``vector="column"`` a vector whose length matches ``rows`` becomes a column (and, when
     ``rows == 1``, any vector becomes a row); with ``vector="row"`` the roles are swapped.
     """
-    try:
-        arr = np.asarray(value)
-    except Exception as exc:  # pragma: no cover - numpy raises many things on ragged input
-        raise error(f"{name} must be a real matrix; could not convert it ({exc})") from exc
-    if arr.dtype == object:
-        raise error(f"{name} must be a real matrix of numbers; got an object array (ragged?)")
-    if np.iscomplexobj(arr):
-        if np.any(np.imag(arr) != 0):
-            raise error(f"{name} must be real; got complex entries")
-        arr = np.real(arr)
-    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
-        raise error(f"{name} must be a real matrix of numbers; got dtype {arr.dtype}")
-    arr = arr.astype(float)
+    arr = as_array(name, value, error=error, what="matrix")
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     elif arr.ndim == 1:
@@ -97,19 +113,11 @@ def as_vector(
     name: str, value: object, *, size: int | None = None, error: type[Exception] = ModelError
 ) -> np.ndarray:
     """Return ``value`` as a finite real 1-D float array of length ``size``."""
-    try:
-        arr = np.asarray(value)
-        if np.iscomplexobj(arr) and np.any(np.imag(arr) != 0):
-            raise error(f"{name} must be real; got complex entries")
-        arr = np.asarray(np.real(arr), dtype=float)
-        arr = arr.reshape(-1) if arr.ndim <= 1 else arr
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, error):
-            raise
-        raise error(f"{name} must be a real vector of numbers; got {value!r:.60}") from None
+    arr = as_array(name, value, error=error, what="vector")
+    arr = arr.reshape(-1) if arr.ndim <= 1 else arr
     if arr.ndim == 2 and 1 in arr.shape:
         arr = arr.reshape(-1)
-    shape = np.shape(cast(ArrayLike, value))
+    shape = np.shape(cast(ArrayLike, value)) if not isinstance(value, np.ndarray) else value.shape
     if arr.ndim != 1:
         raise error(f"{name} must be a vector; got shape {shape}")
     if size is not None and arr.shape[0] != size:
@@ -129,7 +137,7 @@ def as_estimates(
     row i is the i-th derivative; it is returned stacked.
     """
     x = as_vector("x_hat", x_hat, size=n, error=error)
-    w_arr = np.asarray(w_hat_r, dtype=float)
+    w_arr = as_array("w_hat_r", w_hat_r, error=error, what="vector")
     if w_arr.ndim == 2 and w_arr.shape == (r + 1, q):
         w_arr = w_arr.reshape(-1)
     return x, as_vector("w_hat_r", w_arr, size=(r + 1) * q, error=error)
@@ -182,12 +190,22 @@ def check_int(name: str, value: object, *, minimum: int = 0,
     return int(value)
 
 
+def _real_number(name: str, value: object, error: type[Exception]) -> float:
+    """``value`` as a float: a real number (a Python or numpy scalar, or a 0-d array); strings,
+    complex numbers and arrays of more than one dimension are refused naming ``name``."""
+    v = cast(ArrayLike, value)
+    if (isinstance(value, (str, bytes, complex, np.complexfloating)) or np.iscomplexobj(v)
+            or np.ndim(v) != 0):
+        raise error(f"{name} must be a real number; got {value!r:.60}")
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise error(f"{name} must be a real number; got {value!r:.60}") from None
+
+
 def check_finite(name: str, value: object, *, error: type[Exception] = ModelError) -> float:
     """Return ``value`` as a finite float (any sign), or raise ``error`` naming it."""
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be a real number; got {value!r}") from exc
+    v = _real_number(name, value, error)
     if not np.isfinite(v):
         raise error(f"{name} must be finite; got {value!r}")
     return v
@@ -197,14 +215,22 @@ def check_positive(
     name: str, value: object, *, error: type[Exception] = ModelError, allow_zero: bool = False
 ) -> float:
     """Return ``value`` as a float that is finite and > 0 (or >= 0 with ``allow_zero``)."""
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be a real number; got {value!r}") from exc
+    v = _real_number(name, value, error)
     if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         rel = ">= 0" if allow_zero else "> 0"
         raise error(f"{name} must be finite and {rel}; got {value!r}")
     return v
+
+
+def check_all_finite(what: str, **arrays: object) -> None:
+    """Raise :class:`DesignError` naming the first designed quantity (keyword name) with a NaN
+    or Inf entry, and ``what`` produced it: the designs never hand on non-finite matrices."""
+    for name, a in arrays.items():
+        arr = np.asarray(a)
+        if arr.size and not np.all(np.isfinite(arr)):
+            raise DesignError(f"{what}: the designed {name} is not finite (NaN or Inf entries, "
+                              "an overflow of a badly scaled or unstable design); rescale the "
+                              "model or change the design parameters")
 
 
 def samples_of(value: float, Ts: float) -> int | None:

@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._dobc import _EPS, uncontrollable_block
 from ._linalg import hold_integrals
 from ._placement import (
     _as_list,
@@ -374,21 +375,33 @@ class ESO:
 
 
 def _check_observable(A: np.ndarray, C: np.ndarray) -> None:
-    """PBH observability test on every eigenvalue; DesignError names the unobservable mode."""
-    l = A.shape[0]
-    scale = max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(C, 2)))
-    for lam in np.unique(np.round(np.linalg.eigvals(A), 12)):
-        M = np.vstack([lam * np.eye(l) - A, C.astype(complex)])
-        s = np.linalg.svd(M, compute_uv=False)
-        if s[-1] <= 1e-9 * scale:
-            kind = "disturbance" if abs(lam) < 1e-12 else "state"
-            raise DesignError(
-                f"(A_bar, C_bar) is not observable (Assumption 3.3): the mode at lambda = "
-                f"{lam.real:.6g}{lam.imag:+.6g}j is unobservable from y = Cy x ({kind} mode; "
-                "measure more outputs or lower r / q)"
-            )
+    """Observability of (A_bar, C_bar) (Assumption 3.3); DesignError names an unobservable mode.
 
-
+    The unobservable modes are the eigenvalues of the block of the observability staircase
+    (the controllability staircase of (A^T, C^T), :func:`dobsym._dobc.uncontrollable_block`:
+    balanced, rank decisions at the rounding level): one O(l^3) decomposition instead of a
+    PBH SVD per eigenvalue, and no false diagnosis for widely spread modes. The mode named is
+    the first in the order (Re, Im).
+    """
+    Auo = uncontrollable_block(A.T, C.T)
+    if not Auo.size:
+        return
+    k = Auo.shape[0]
+    scale = max(float(np.linalg.norm(A, 2)), np.finfo(float).tiny)
+    lam_all = np.linalg.eigvals(Auo)
+    # 0 is an unobservable mode when Auo is singular (singular values are well conditioned;
+    # the eigenvalues of a nilpotent cluster spread by about the k-th root of the rounding)
+    zero = np.linalg.svd(Auo, compute_uv=False)[-1] <= 100 * k * _EPS * scale
+    radius = scale * (100 * _EPS) ** (1.0 / k)
+    if zero:
+        lam_all = np.where(np.abs(lam_all) <= radius, 0j, lam_all)
+    lam = complex(sorted(lam_all, key=lambda z: (round(z.real, 9), z.imag))[0])
+    kind = "disturbance" if zero and lam == 0 else "state"
+    raise DesignError(
+        f"(A_bar, C_bar) is not observable (Assumption 3.3): the mode at lambda = "
+        f"{lam.real:.6g}{lam.imag:+.6g}j is unobservable from y = Cy x ({kind} mode; "
+        "measure more outputs or lower r / q)"
+    )
 
 
 def _check_gain(eso: ESO, L: ArrayLike | ObserverGain) -> np.ndarray:
