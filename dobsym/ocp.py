@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike
 from ._dobc import DOBC, dobc
 from ._linalg import cost_exponential
 from ._validation import as_vector, check_choice, check_finite, check_instance, check_positive
-from .errors import ArgumentTypeError, ModelError, SolverError
+from .errors import ArgumentTypeError, ModelError, OptionError, SolverError
 from .model import DisturbedModel
 from .preview import Disturbance, Signal, preview_control
 
@@ -326,7 +326,11 @@ def solve_preview_ocp(
     try:
         sol = opti.solve()
     except RuntimeError as exc:
-        stats = opti.stats()
+        try:
+            stats = opti.stats()
+        except RuntimeError:  # IPOPT never ran: the options were refused
+            raise OptionError(f"ipopt_options were refused by CasADi/IPOPT: "
+                              f"{_last_line(exc)}") from None
         status = str(stats.get("return_status", "unknown"))
         raise SolverError(
             f"IPOPT failed on the preview OCP (3.1): {status} after "
@@ -584,3 +588,9 @@ def closed_loop_cost(
         arr.flags.writeable = False
     return ClosedLoopCost(t=t_eval, x=X, u=U, running_cost=running, terminal_cost=term,
                           cost=running + term)
+
+
+def _last_line(exc: BaseException) -> str:
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    useful = [ln for ln in lines if "Unknown option" in ln or "Error" not in ln]
+    return (useful or lines or ["unknown error"])[0]

@@ -116,6 +116,9 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
         e["model"], 1.0, 1.0, [NAN], _w, T=1.0, N=10), "x0"),
     "solve_preview_ocp option": (lambda e: dobsym.solve_preview_ocp(
         e["model"], 1.0, 1.0, [1.0], _w, T=1.0, N=10, method="euler"), "method"),
+    "solve_preview_ocp ipopt": (lambda e: dobsym.solve_preview_ocp(
+        e["model"], 1.0, 1.0, [1.0], _w, T=1.0, N=10, ipopt_options={"tol": 1e-9}),
+        "ipopt_options"),
     "backward_sweep shape": (lambda e: dobsym.backward_sweep(e["model"], 1.0, np.eye(2), _w,
                                                              T=1.0), "R"),
     "backward_sweep nan": (lambda e: dobsym.backward_sweep(e["model"], 1.0, 1.0, _w, T=NAN),
