@@ -99,7 +99,7 @@ def sampled_gains(model: DisturbedModel, gR: np.ndarray, r: int, Ts: float) -> S
     Raises DesignError when the DARE has no stabilizing solution at this Ts (e.g. a sampling
     rate that makes the pair (Ad, Bd) lose stabilizability) or a result is not finite.
     """
-    n, m, q = model.n, model.m, model.q
+    n, q = model.n, model.q
     Phi, Gamma, W = _discretized(model, gR, r, Ts)
     nxi = Phi.shape[0]
     Ad, Adw, Awd = Phi[:n, :n], Phi[:n, n:], Phi[n:, n:]
