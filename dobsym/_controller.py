@@ -40,7 +40,14 @@ from ._controller_base import (
 )
 from ._dobc import DOBC
 from ._linalg import expm
-from ._validation import as_matrix, as_vector, check_choice, check_instance, check_positive
+from ._validation import (
+    as_array,
+    as_matrix,
+    as_vector,
+    check_choice,
+    check_instance,
+    check_positive,
+)
 from .errors import ModelError
 from .model import DisturbedModel
 from .observer import ESO, DiscreteObserver, _check_gain
@@ -321,7 +328,7 @@ class PredictorController(SampledController):
         if u_history is not None:
             if u_prev is not None:
                 raise ModelError("give either u_prev or u_history, not both")
-            hist = as_matrix("u_history", np.asarray(u_history, dtype=float).reshape(-1, m)
+            hist = as_matrix("u_history", as_array("u_history", u_history).reshape(-1, m)
                              if np.ndim(u_history) == 1 and m == 1 else u_history,
                              rows=d + 1, cols=m, rows_label=f"d + 1 = {d + 1}",
                              cols_label=f"m = {m}")
@@ -449,7 +456,7 @@ class PredictorController(SampledController):
         if self.K.shape[1] == n:
             e_z, z = e_x, x_pred
         else:
-            ahead = expm(self.eso.A[n:, n:] * P.horizon)
+            ahead = expm(self.eso.A[n:, n:] * P.horizon, what="e^{Upsilon Dt}")
             e_z = np.concatenate([e_x, np.abs(ahead) @ e_hat[n:]
                                   + gamma_k(l - n + 2, eps) * (np.abs(eta_hat[:, n:])
                                                                @ np.abs(ahead).T).max(axis=0)])
@@ -563,7 +570,7 @@ def _predictor_functions(predictor: DOBP, eso: ESO, disc: DiscreteObserver, K: n
     if K.shape[1] == n:
         z = x_pred
     else:
-        ahead = expm(eso.A[n:, n:] * predictor.horizon)  # e^{Upsilon Dt}
+        ahead = expm(eso.A[n:, n:] * predictor.horizon, what="e^{Upsilon Dt} of the predictor")
         z = ca.vertcat(x_pred, ca.mtimes(ca.DM(ahead), eta_hat[n:]))
     u_raw = ca.mtimes(ca.DM(K), z)
     eta_next = ca.vertcat(zeta_next, ca.vec(window[:, 1:]))

@@ -19,8 +19,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._linalg import zoh
-from ._validation import as_vector, check_instance, samples_of
-from .errors import ModelError
+from ._validation import as_array, as_vector, check_all_finite, check_instance, samples_of
+from .errors import DesignError, ModelError
 from .model import DisturbedModel
 from .observer import ESO, DiscreteObserver
 
@@ -48,8 +48,10 @@ def limits(
             out.append(None)
             continue
         try:
-            b = np.broadcast_to(np.asarray(v, dtype=float), (m,))
-        except (TypeError, ValueError):
+            b = np.broadcast_to(as_array(name, v, what="vector"), (m,))
+        except ValueError as exc:
+            if isinstance(exc, ModelError):
+                raise
             raise ModelError(f"{name} must be a number or a vector of m = {m} numbers; got "
                              f"{v!r:.60}") from None
         out.append(as_vector(name, b, size=m))
@@ -199,6 +201,23 @@ class SampledController:
                              f"number of samples Ts = {Ts:g} ({h / Ts:.6g} samples)")
         return d
 
+    def check_finite(self, what: str) -> None:
+        """Raise :class:`DesignError` naming ``what`` when the constants of ``step`` are not all
+        finite (belt and braces: the designs refuse non-finite matrices already), read off the
+        exact linear maps of ``eta_next`` (from ``step``) and of the unclamped law."""
+        step, _, _ = self.sampled_parts(what)
+        law = self.law
+        sizes = (self.state_size, self.eso.p, self.eso.m)
+        maps = {"eta_next": _linear_map(step, sizes)}
+        if law is not None:
+            maps["u_raw"] = _linear_map(law, sizes)
+        for out, blocks in maps.items():
+            for arg, J in zip(("eta", "y", "u_prev"), blocks, strict=True):
+                if not np.all(np.isfinite(J)):
+                    raise DesignError(f"{what}: the controller step has non-finite constants "
+                                      f"(d {out} / d {arg} has NaN or Inf entries); the design "
+                                      "overflowed: rescale the model or shorten Ts")
+
     def sampled_loop(self) -> SampledLoop:
         """The sampled loop of the design model with this controller's step (limits inactive).
 
@@ -215,13 +234,28 @@ class SampledController:
             raise ModelError("sampled_loop needs the controller's law")
         model = self.model
         n, m, p, ns = model.n, model.m, model.p, self.state_size
+        self.check_finite("sampled_loop")
         d = self.plant_delay_samples()
         D = max(d, 1)
         Fe, Fy, Fu = _linear_map(step, (ns, p, m))  # eta_next
         Ge, Gy, Gu = _linear_map(law, (ns, p, m))  # u before the clamp
-        Ad, Bd = zoh(model.A, model.Bu, Ts)
-        Cy = model.Cy
+        Ad, Bd = zoh(model.A, model.Bu, Ts, what="the sampled plant of sampled_loop")
         r0 = n + ns  # first row of the input register [u_{k-D}; ...; u_{k-1}]
+        with np.errstate(over="ignore", invalid="ignore"):  # checked finite below
+            M = self._loop_matrix(n, r0, D, d, (Ad, Bd, model.Cy), (Fe, Fy, Fu),
+                                  (Ge, Gy, Gu))
+        check_all_finite("sampled_loop", **{"sampled loop matrix": M})
+        eigs = np.linalg.eigvals(M)
+        k = int(np.argmax(np.abs(eigs)))
+        return SampledLoop(matrix=M, eigenvalues=eigs, spectral_radius=float(np.abs(eigs[k])),
+                           slowest=complex(eigs[k]), plant_delay_samples=d)
+
+    @staticmethod
+    def _loop_matrix(n: int, r0: int, D: int, d: int, plant: tuple, eta_next: tuple,
+                     law: tuple) -> np.ndarray:
+        """The loop matrix of :meth:`sampled_loop` on [x; eta; u_{k-D}; ...; u_{k-1}]."""
+        (Ad, Bd, Cy), (Fe, Fy, Fu), (Ge, Gy, Gu) = plant, eta_next, law
+        m = Bd.shape[1]
         size = r0 + D * m
         last = np.zeros((m, D * m))  # picks u_{k-1} = u_prev out of the register
         last[:, (D - 1) * m :] = np.eye(m)
@@ -236,10 +270,7 @@ class SampledController:
         M[n:r0, :n], M[n:r0, n:r0], M[n:r0, r0:] = Fy @ Cy, Fe, Fu @ last
         M[r0 : size - m, r0 + m :] = np.eye((D - 1) * m)  # the register shifts ...
         M[size - m :] = U  # ... and takes u_k
-        eigs = np.linalg.eigvals(M)
-        k = int(np.argmax(np.abs(eigs)))
-        return SampledLoop(matrix=M, eigenvalues=eigs, spectral_radius=float(np.abs(eigs[k])),
-                           slowest=complex(eigs[k]), plant_delay_samples=d)
+        return M
 
     def law_roundoff(self, z: np.ndarray, e_z: np.ndarray, eps: float) -> np.ndarray:
         """Round-off bound of u = clamp(K z) given the bound ``e_z`` on z (entrywise, 1-D)."""

@@ -22,7 +22,14 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._validation import as_estimates, as_matrix, check_instance, check_int
+from ._validation import (
+    as_estimates,
+    as_matrix,
+    check_all_finite,
+    check_instance,
+    check_int,
+    check_positive,
+)
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
 
@@ -314,16 +321,20 @@ def dobc(
 
     gR = g * R_
     S, Kv, are_res = _solve_are(A, Bu, Cz.T @ Cz, gR)
-    Kx = Kv @ S
-    Acl = A + Bu @ Kx
+    with np.errstate(over="ignore", invalid="ignore"):
+        Kx = Kv @ S
+        Acl = A + Bu @ Kx
+    check_all_finite("dobc", S=S, Kx=Kx, Acl=Acl)
     eig = np.linalg.eigvals(Acl)
     if np.max(eig.real) >= 0:
         raise DesignError(
             f"the closed loop A + Bu Kx is not Hurwitz (max Re eig = {np.max(eig.real):.3g}); "
             "the ARE solution is not stabilizing"
         )
-    lu, Phi, Kw = _disturbance_gains(Acl, S, Bw, Kv, r_)
-    K = np.hstack([Kx, Kv @ Phi])
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        lu, Phi, Kw = _disturbance_gains(Acl, S, Bw, Kv, r_)
+        K = np.hstack([Kx, Kv @ Phi])
+    check_all_finite("dobc", Phi=Phi, **{f"Kw[{i}]": k for i, k in enumerate(Kw)}, K=K)
     bw = float(np.min(np.abs(eig)))
     for a in (R_, S, Kx, Kv, Acl, Phi, K, *Kw):
         a.flags.writeable = False
@@ -344,9 +355,7 @@ def dobc(
         _lu=lu,
     )
     if disturbance_bandwidth is not None:
-        dbw = float(disturbance_bandwidth)
-        if not np.isfinite(dbw) or dbw < 0:
-            raise ModelError(f"disturbance_bandwidth must be finite and >= 0; got {dbw!r}")
+        dbw = check_positive("disturbance_bandwidth", disturbance_bandwidth, allow_zero=True)
         if dbw > bw:
             warnings.warn(
                 f"the declared disturbance bandwidth {dbw:.4g} rad/unit exceeds the DOBC's "
@@ -365,11 +374,12 @@ def _check_dobc_inputs(model: DisturbedModel, gamma: float, R: ArrayLike | None,
     symmetrized; ModelError (or the checker's error) naming the argument otherwise."""
     check_instance("model", model, DisturbedModel)
     try:
-        g = float(gamma)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"gamma must be a positive real number; got {gamma!r}") from exc
-    if not np.isfinite(g) or g <= 0:
-        raise ModelError(f"gamma must be finite and > 0; got {gamma!r}")
+        g = check_positive("gamma", gamma)
+    except ModelError as exc:
+        if "real number" in str(exc):  # a string, complex or array gamma
+            raise ModelError(f"gamma must be a positive real number; got {gamma!r:.60}") \
+                from None
+        raise
     r_ = check_int("r", r)
     m = model.m
     if R is None:
@@ -406,9 +416,11 @@ def _solve_are(A: np.ndarray, Bu: np.ndarray, Q: np.ndarray,
     """The stabilizing solution S of the ARE (3.2) with Q = Cz^T Cz and weight gamma R, the gain
     Kv = -(gamma R)^{-1} Bu^T and the relative residual of (3.2) at S."""
     try:
-        S = scipy.linalg.solve_continuous_are(A, Bu, Q, gR)
+        with np.errstate(all="ignore"):
+            S = scipy.linalg.solve_continuous_are(A, Bu, Q, gR)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"the ARE (3.2) could not be solved: {exc}") from exc
+    check_all_finite("the ARE (3.2)", S=S)
     S = 0.5 * (S + S.T)
     cho = scipy.linalg.cho_factor(gR)
     Kv = -scipy.linalg.cho_solve(cho, Bu.T)  # -(gamma R)^{-1} Bu^T
@@ -420,8 +432,12 @@ def _solve_are(A: np.ndarray, Bu: np.ndarray, Q: np.ndarray,
         if are_res < 1e-13:
             break
         Kx_ = Kv @ S
-        S_new = scipy.linalg.solve_continuous_lyapunov(
-            (A + Bu @ Kx_).T, -(Q + Kx_.T @ gR @ Kx_))
+        try:
+            with np.errstate(all="ignore"):
+                S_new = scipy.linalg.solve_continuous_lyapunov(
+                    (A + Bu @ Kx_).T, -(Q + Kx_.T @ gR @ Kx_))
+        except (np.linalg.LinAlgError, ValueError):
+            break
         S_new = 0.5 * (S_new + S_new.T)
         res_new = _are_residual(A, Bu, Kv, Q, S_new)
         if not np.isfinite(res_new) or res_new > 0.5 * are_res:

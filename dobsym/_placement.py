@@ -250,9 +250,12 @@ def _check_placement(A: np.ndarray, C: np.ndarray, L: np.ndarray, lam: np.ndarra
     L = np.array(L, dtype=float)
     if not np.all(np.isfinite(L)):
         raise DesignError(f"{how} failed: L has NaN or Inf entries (shape {L.shape})")
-    got = np.linalg.eigvals(A - L @ C)
-    if not np.all(np.isfinite(got)):  # pragma: no cover - a finite matrix has finite eigenvalues
-        raise DesignError(f"{how} failed: eig(A_bar - L C_bar) is not finite")
+    with np.errstate(over="ignore", invalid="ignore"):
+        F = A - L @ C
+    if not np.all(np.isfinite(F)):
+        raise DesignError(f"{how} failed: A_bar - L C_bar overflows (L too large, max |L| = "
+                          f"{float(np.max(np.abs(L), initial=0.0)):.3g})")
+    got = np.linalg.eigvals(F)
     lam = np.asarray(lam, dtype=complex)
     S = float(np.max(np.abs(lam), initial=0.0))
     tol = _PLACE_RTOL * max(1.0, S)

@@ -36,7 +36,7 @@ from ._placement import (
     _place_mimo,
     _place_siso,
 )
-from ._validation import check_instance, check_int
+from ._validation import check_all_finite, check_instance, check_int
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
 
@@ -477,6 +477,8 @@ def _discretize(eso: ESO, L: ArrayLike | ObserverGain, Ts: float,
     Gu = G1[:, :m]
     Gamma_1 = G1[:, m:]
     Gamma_2 = G2[:, m:] if method == "foh" else np.zeros_like(Gamma_1)
+    check_all_finite("the sampled ESO (3.17a)", Phi=Phi, Gamma_u=Gu, Gamma_1=Gamma_1,
+                     Gamma_2=Gamma_2)
     for a in (L_, Phi, Gu, Gamma_1, Gamma_2):
         a.flags.writeable = False
     return DiscreteObserver(eso, L_, T, method, Phi, Gu, Gamma_1, Gamma_2)

@@ -28,15 +28,15 @@ from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 import scipy.optimize
 from numpy.typing import ArrayLike
 
-from ._linalg import chain_exponential, zoh
+from ._linalg import chain_exponential, expm, zoh
 from ._validation import (
     as_estimates,
     as_matrix,
     as_vector,
+    check_all_finite,
     check_finite,
     check_instance,
     check_int,
@@ -249,7 +249,7 @@ class _ControlIntegral:
                model.delay, horizon)
         hit = _SHARED.get(key)
         if hit is None:
-            Phi = scipy.linalg.expm(model.A * horizon)
+            Phi = expm(model.A * horizon, what="Phi = e^{A Dt} of the predictor (5.2)")
             hit = cls(model.A, model.Bu, model.delay, horizon, _frozen(Phi))
             if len(_SHARED) >= 16:
                 _SHARED.clear()
@@ -293,7 +293,7 @@ class _ControlIntegral:
     def _exp(self, taus: np.ndarray) -> list[np.ndarray]:
         """e^{A tau} for each tau."""
         return self._lookup("e", taus, lambda t: list(
-            scipy.linalg.expm(self.A[None] * t[:, None, None])))
+            expm(self.A[None] * t[:, None, None], what="e^{A tau} of the control integrals (5.3)")))
 
     def _integral(self, taus: np.ndarray) -> list[np.ndarray]:
         """int_0^tau e^{A s} ds Bu for each tau, by Van Loan (:func:`dobsym._linalg.zoh`)."""
@@ -403,8 +403,11 @@ class DOBP:
         sampled controller (see :meth:`function`)."""
         N, _ = self._samples(Ts)
         T = float(Ts)
-        return np.stack([self.Gamma_u(j * T, min((j + 1) * T, self.horizon)) for j in range(N)]) \
-            if N else np.zeros((0, self.model.n, self.model.m))
+        with np.errstate(over="ignore", invalid="ignore"):
+            G = np.stack([self.Gamma_u(j * T, min((j + 1) * T, self.horizon))
+                          for j in range(N)]) if N else np.zeros((0, self.model.n, self.model.m))
+        check_all_finite("the sampled DOBP (5.16)", **{"input gains Gamma_u": G})
+        return G
 
     def _samples(self, Ts: float) -> tuple[int, int]:
         T = check_positive("Ts", Ts)
@@ -521,8 +524,10 @@ def dobp(model: DisturbedModel, horizon: float, *, r: int) -> DOBP:
     Phi = _frozen(E[:, :n])
     Gw = tuple(_frozen(E[:, n + i * q : n + (i + 1) * q]) for i in range(r_ + 1))
     ctrl = _ControlIntegral.build(model, Dt)
-    return DOBP(model=model, horizon=Dt, r=r_, Phi=Phi, Gamma_w=Gw, Psi=Psi,
-                mu=_mu(model.A, model.Bw, r_, Dt), _ctrl=ctrl)
+    with np.errstate(over="ignore", invalid="ignore"):
+        mu = _mu(model.A, model.Bw, r_, Dt)
+    check_all_finite("dobp", Psi=Psi, mu=mu)
+    return DOBP(model=model, horizon=Dt, r=r_, Phi=Phi, Gamma_w=Gw, Psi=Psi, mu=mu, _ctrl=ctrl)
 
 
 def dobp_observer_gain(predictor: DOBP, region: LMIRegion, *,
@@ -670,6 +675,8 @@ def sanz_predictor(
     hs = Dt / N
     c = np.full(N + 1, hs)
     c[0] = c[-1] = hs / 2
-    W = c[:, None, None] * (scipy.linalg.expm(model.A[None] * (-nodes)[:, None, None])
-                            @ model.Bw)
+    with np.errstate(over="ignore", invalid="ignore"):
+        W = c[:, None, None] * (expm(model.A[None] * (-nodes)[:, None, None],
+                                     what="the trapezoid weights e^{A (t - s)} Bw") @ model.Bw)
+    check_all_finite("sanz_predictor", weights=W)
     return SanzPredictor(model, Dt, r_, N, ctrl.Phi, _frozen(nodes), _frozen(W), ctrl)
