@@ -11,7 +11,7 @@ import time
 
 import dobsym
 from dobsym.examples.coupled_scalar import coupling_bounds, stability_loop
-from dobsym.stability._certificate import _LMIProblem
+from dobsym.stability._problem import _LMIProblem
 
 
 def timed(fn, repeat: int = 3) -> float:

@@ -15,7 +15,7 @@ import dobsym
 from dobsym import CouplingBounds, DesignError, ModelError, SolverError
 from dobsym import stability as stab
 from dobsym.errors import ArgumentTypeError, OptionError
-from dobsym.stability import _certificate
+from dobsym.stability import _problem
 
 cs = importlib.import_module("dobsym.examples.coupled_scalar")
 
@@ -419,7 +419,7 @@ def test_solver_optimal_is_not_taken_on_trust(loop):
     # "infeasible" instead of raising.
     seen_optimal = 0
     for beta in (10.3, 11.0, 12.0):
-        prob = _certificate._LMIProblem(loop, objective="ball", rho=1.0, eps=1e-6)
+        prob = _problem._LMIProblem(loop, objective="ball", rho=1.0, eps=1e-6)
         for delta in (1e-5, 1e-4, 1e-3, 0.1):
             sol, _, status = prob.solve(bounds_of(beta), delta)
             if sol is not None:
@@ -457,7 +457,7 @@ def test_uncoupled_disturbance_always_certified(loop):
 
 
 def test_solver_failure_raises(loop, monkeypatch):
-    monkeypatch.setattr(_certificate._LMIProblem, "solve",
+    monkeypatch.setattr(_problem._LMIProblem, "solve",
                         lambda self, bounds, delta: (None, float("nan"), "solver_error"))
     with pytest.raises(SolverError, match="Clarabel failed") as exc:
         dobsym.stability_certificate(loop, bounds_of(2.0), rho=1.0, delta_inf=1.0, delta_0=1.0)

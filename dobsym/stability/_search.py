@@ -22,15 +22,10 @@ from .._validation import as_matrix, check_instance, check_int, check_positive
 from ..errors import OptionError
 from ..model import DisturbedModel
 from ..observer import ESO
-from ._certificate import (
-    _MARGIN,
-    EllipsoidSolution,
-    check_common,
-    delta_grid,
-    delta_sup,
-    search_delta,
-)
+from ._certificate import check_common
 from ._loop import CoupledLoop, CouplingBounds, check_loop, check_loop_inputs
+from ._problem import delta_grid, delta_sup, search_delta
+from ._recheck import _MARGIN, EllipsoidSolution
 
 __all__ = ["CouplingCheck", "certify_coupling", "instability_threshold", "max_coupling"]
 
