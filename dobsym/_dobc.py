@@ -250,9 +250,7 @@ class DOBC:
 
         ``mu * ||Kv (-Acl^T)^{-(r+1)}||_2 * eps``.
         """
-        eps_f = float(eps)
-        if not np.isfinite(eps_f) or eps_f < 0:
-            raise ModelError(f"eps must be finite and >= 0; got {eps!r}")
+        eps_f = check_positive("eps", eps, allow_zero=True)
         lu = self._lu
         X = self.Kv.T.copy()  # (n, m); apply (-Acl^T)^{-T (r+1)} from the right via transposes
         # Kv (-Acl^T)^{-(r+1)} = ((-Acl)^{-(r+1)} Kv^T)^T

@@ -29,6 +29,8 @@ _POLE_TOL = 1e-9
 
 def _check_poles(name: str, poles: ArrayLike, count: int) -> np.ndarray:
     """Poles as a complex vector of ``count`` entries, closed under conjugation."""
+    if isinstance(poles, (str, bytes)) or np.asarray(poles).dtype.kind in "USV":
+        raise ModelError(f"{name} must be a vector of complex numbers; got {poles!r:.60}")
     try:
         lam = np.asarray(poles, dtype=complex).reshape(-1)
     except (TypeError, ValueError) as exc:

@@ -10,6 +10,7 @@ Every error is a :class:`~dobsym.DobsymError` (see :mod:`dobsym.errors`).
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Iterable
 from typing import Any, Literal, TypeVar, cast, overload
 
@@ -38,11 +39,11 @@ def as_array(name: str, value: object, *, error: type[Exception] = ModelError,
     except Exception as exc:  # numpy raises many things on ragged input
         raise error(f"{name} must be a real {what}; could not convert it ({exc})") from None
     if arr.dtype == object:
-        try:
-            arr = np.asarray(arr.tolist(), dtype=complex) if arr.size else arr.astype(float)
-        except (TypeError, ValueError):
+        flat = arr.ravel().tolist()
+        if not all(isinstance(v, (numbers.Number, np.number)) for v in flat):
             raise error(f"{name} must be a real {what} of numbers; got an object array "
-                        "(ragged, or not numbers)") from None
+                        "(ragged?, or entries that are not numbers)")
+        arr = np.asarray(flat, dtype=complex).reshape(arr.shape)
     if np.iscomplexobj(arr):
         if np.any(np.imag(arr) != 0):
             raise error(f"{name} must be real; got complex entries")

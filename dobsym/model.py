@@ -115,12 +115,7 @@ class DisturbedModel:
             raise ModelError(f"Cy must have at least one row (output); got shape {Cy_.shape}")
         if Cz_.shape[0] == 0:
             raise ModelError(f"Cz must have at least one row (output); got shape {Cz_.shape}")
-        try:
-            h = float(delay)
-        except (TypeError, ValueError) as exc:
-            raise ModelError(f"delay must be a real number >= 0; got {delay!r}") from exc
-        if not np.isfinite(h) or h < 0:
-            raise ModelError(f"delay must be finite and >= 0; got {delay!r}")
+        h = check_positive("delay", delay, allow_zero=True)
         for name, val in (("A", A_), ("Bu", Bu_), ("Bw", Bw_), ("Cy", Cy_), ("Cz", Cz_)):
             object.__setattr__(self, name, _frozen(val))
         object.__setattr__(self, "delay", h)

@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike
 
 from ._linalg import chain_exponential, expm, zoh
 from ._validation import (
+    as_array,
     as_estimates,
     as_matrix,
     as_vector,
@@ -78,10 +79,13 @@ def _check_model(model: object) -> DisturbedModel:
 
 def _check_horizon(horizon: object) -> float:
     try:
-        Dt = float(horizon)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"horizon must be a real number >= 0; got {horizon!r}") from exc
-    if not np.isfinite(Dt) or Dt < 0:
+        Dt = check_positive("horizon", horizon, allow_zero=True)
+    except ModelError as exc:
+        if "real number" in str(exc):  # a string, complex number or array
+            raise ModelError(f"horizon must be a real number >= 0; got {horizon!r:.60}") \
+                from None
+        Dt = -1.0
+    if Dt < 0:
         raise ModelError(f"horizon must be finite and >= 0 (Thm 5.2.1: Dt >= 0); got {horizon!r}")
     return Dt
 
@@ -127,7 +131,7 @@ class ControlHistory:
             raise ModelError("times must hold at least one switching instant; got none")
         if np.any(np.diff(t) <= 0):
             raise ModelError("times must be strictly increasing (Def. 5.1: t_k < t_{k+1})")
-        vals = np.asarray(self.values, dtype=float)
+        vals = as_array("values", self.values)
         if vals.ndim == 1:
             vals = vals.reshape(-1, 1)
         U = as_matrix("values", vals, rows=t.size, rows_label=f"one per switching instant, "
@@ -157,7 +161,7 @@ class ControlHistory:
     def sampled(cls, values: Any, Ts: float, *, t0: float = 0.0) -> ControlHistory:
         """The ZOH record of samples ``values[k]`` issued at ``t0 + k Ts`` (covers one more Ts)."""
         T = check_positive("Ts", Ts)
-        vals = np.asarray(values, dtype=float)
+        vals = as_array("values", values)
         if vals.ndim == 1:
             vals = vals.reshape(-1, 1)
         k = vals.shape[0]
@@ -625,7 +629,7 @@ class SanzPredictor:
         (k, (r+1) q); returns (q,) or (k, q).
         """
         q, r, Dt = self.model.q, self.r, self.horizon
-        W = np.asarray(w_hat_r, dtype=float)
+        W = as_array("w_hat_r", w_hat_r)
         single = W.ndim == 1
         W2 = np.atleast_2d(W)
         if W2.shape[1] != (r + 1) * q:
@@ -640,7 +644,7 @@ class SanzPredictor:
         """Trapezoidal int_{t-Dt}^{t} e^{A(t-s)} Bw w_bar(s) ds from the samples of w_bar at
         ``t + nodes`` (array (intervals + 1, q), oldest first)."""
         q = self.model.q
-        W = np.asarray(w_bar_window, dtype=float)
+        W = as_array("w_bar_window", w_bar_window)
         if W.ndim == 1 and q == 1:
             W = W.reshape(-1, 1)
         W = as_matrix("w_bar_window", W, rows=self.intervals + 1, cols=q,
