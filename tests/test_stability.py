@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+import json
+import math
 from decimal import Decimal
 
 import numpy as np
@@ -52,6 +54,20 @@ def cert2(loop):
 def table_cert(loop):
     return dobsym.stability_certificate(loop, bounds_of(2.0), rho=1.0, delta_inf=1.33,
                                         delta_0=0.5)
+
+
+# thesis Table 4.1, P_0 as printed
+P0_PRINTED = [["1", "0.14", "-0.052"], ["0.14", "13.4", "-0.70"], ["-0.052", "-0.70", "0.15"]]
+# alpha of (4.11) in Table 4.1: P_0 = alpha P with lambda_min(P) = 1 at the optimum, so alpha is
+# lambda_min of the printed P_0 (0.1109; test_alpha_and_condition_of_the_printed_P0)
+ALPHA_TABLE = 0.111
+
+
+@pytest.fixture(scope="module")
+def thesis_e0(loop):
+    # (4.11) at Table 4.1's delta_0 = 0.5 and alpha
+    return dobsym.stability_certificate(loop, bounds_of(2.0), rho=1.0, delta_inf=1.33,
+                                        delta_0=0.5, alpha_0=ALPHA_TABLE)
 
 
 # --- independent re-check, written from (4.8) in the test itself ------------------------------
@@ -305,6 +321,103 @@ def test_table_4_1_attractive_ellipsoid_at_delta_1_33(table_cert):
     assert sol.radius == pytest.approx(np.sqrt(sol.level / np.linalg.eigvalsh(sol.P)[0]), rel=1e-9)
 
 
+def test_alpha_and_condition_of_the_printed_P0():
+    # thesis Table 4.1, numbers from the printed P_0 only: lambda_min = 0.1109 (= alpha, since
+    # I <= P is active at the optimum of (4.11)), condition number 121.19
+    P = np.array([[float(v) for v in row] for row in P0_PRINTED])
+    ev = np.linalg.eigvalsh(P)
+    assert abs(ev[0] - ALPHA_TABLE) <= half_ulp("0.111")
+    assert ev[-1] / ev[0] == pytest.approx(121.19, abs=0.01)
+
+
+def test_table_4_1_initial_ellipsoid_is_4_11_as_printed(thesis_e0):
+    # thesis Table 4.1: P_0, delta_0 = 0.5, tau_0 = 0.1, gamma_1 = 0, gamma_2 = 0.5, from (4.11)
+    # (min gamma, P_0 = alpha P, I <= P <= gamma I) with (4.9) an equality, at alpha = 0.111
+    sol = thesis_e0.initial
+    assert thesis_e0.feasible and sol.certified and sol.delta == 0.5
+    assert sol.alpha == pytest.approx(ALPHA_TABLE, rel=1e-9)
+    assert_lmi_holds(sol, 2.0)
+    # Every entry to its printed digits. The minimal gamma pins only the extreme eigen-directions
+    # of P_0 (the e-block: 13.4, -0.70, 0.15); the x-row (P_00, P_01, P_02) lies in the middle
+    # direction, which the optimum leaves free (at alpha = 0.111, P_00 anywhere in ~[0.3, 1.7]);
+    # our tie-break (smallest P_0,xx with (4.9) held, i.e. (4.9) as an equality) lands on the
+    # printed digits there too: P_00 = 1.019 (printed 1), P_01 = 0.1378 (0.14; it tends to
+    # ~0.141 as the face slack 1e-6 goes to 0), P_02 = -0.0521 (-0.052).
+    for i in range(3):
+        for j in range(3):
+            p = P0_PRINTED[i][j]
+            assert abs(sol.P[i, j] - float(p)) <= half_ulp(p), (i, j, sol.P[i, j], p)
+    assert sol.radius_x == pytest.approx(1.0, abs=1e-5)  # (4.9) as an equality (Sec. 4.3)
+    assert abs(sol.tau - 0.1) <= half_ulp("0.1")  # ours 0.0995
+    assert abs(sol.gamma_2 - 0.5) <= half_ulp("0.5")
+    assert 0.0 <= sol.gamma_1 < 1e-5  # printed 0 (our strict margin keeps it at ~1e-7)
+    # condition number: ours 121.08 (= gamma); the printed entries give 121.19
+    # (test_alpha_and_condition_of_the_printed_P0), which their rounding leaves uncertain by
+    # several units (P_22 = 0.15 +- 0.005 alone moves lambda_min by 3 %)
+    cond = np.linalg.cond(sol.P)
+    assert round(cond) == 121
+    ev = np.linalg.eigvalsh(sol.P / sol.alpha)  # I <= P <= gamma I, P = P_0 / alpha
+    assert ev[0] >= 1 - 1e-6 and ev[-1] <= sol.gamma * (1 + 1e-6)
+    assert cond == pytest.approx(sol.gamma, rel=1e-4)
+
+
+def test_4_11_over_alpha_and_the_4_9_recheck_at_the_returned_alpha(loop, thesis_e0):
+    # (4.11) with alpha optimised (the default) at the thesis' delta_0 = 0.5. Measured: alpha =
+    # 0.0631, gamma = 120.30, tau_0 = 0.0566, P_0 = [1.03, 0.027, -0.045; 0.027, 7.57, -0.399;
+    # -0.045, -0.399, 0.0863]: Table 4.1's alpha = 0.111 (gamma 121.08) is not the optimum over
+    # alpha; the thesis' sweep of decreasing alpha stopped early, (4.9) being an equality there
+    # too (test_table_4_1_initial_ellipsoid_is_4_11_as_printed).
+    b = bounds_of(2.0)
+    sol = dobsym.stability_certificate(loop, b, rho=1.0, delta_inf=1.33, delta_0=0.5).initial
+    assert sol.certified and 0 < sol.alpha < ALPHA_TABLE
+    assert sol.gamma < thesis_e0.initial.gamma
+    # (4.9) re-checked at the returned alpha: P_0 = alpha P rebuilt from P = P_0 / alpha, by hand
+    # (assert_lmi_holds: Schur complement on x) and by check_solution
+    P = sol.P / sol.alpha
+    ev = np.linalg.eigvalsh(P)
+    assert ev[0] >= 1 - 1e-6 and ev[-1] <= sol.gamma * (1 + 1e-6)
+    again = dobsym.check_solution(loop, b, sol.alpha * P, sol.delta, sol.tau, sol.gamma_1,
+                                  sol.gamma_2, rho=1.0)
+    assert again.certified and again.radius_x == pytest.approx(1.0, abs=1e-5)
+    assert_lmi_holds(again, 2.0)
+    # the one SDP in z = 1 / alpha is the minimum of the 1-D problem in alpha
+    for a in (0.8 * sol.alpha, 1.25 * sol.alpha):
+        fixed = dobsym.stability_certificate(loop, b, rho=1.0, delta_inf=1.33, delta_0=0.5,
+                                             alpha_0=a).initial
+        assert fixed.certified and fixed.gamma >= sol.gamma * (1 - 1e-6)
+
+
+def test_objective_lambda_max_is_the_former_reading(loop, thesis_e0):
+    # the convex variant, min lambda_max(P_0) with (4.9) imposed (the default before (4.11) was
+    # solved as printed). Its numbers are the pre-change output of `dobsym reproduce stability`
+    # (cond(P_0) 413, tau_0 0.0334), pinned here as the option's regression, not thesis values.
+    c = dobsym.stability_certificate(loop, bounds_of(2.0), rho=1.0, delta_inf=1.33, delta_0=0.5,
+                                     objective_0="lambda_max")
+    sol = c.initial
+    assert c.feasible and sol.certified and sol.delta == 0.5
+    assert_lmi_holds(sol, 2.0)
+    assert round(np.linalg.cond(sol.P)) == 413
+    assert abs(sol.tau - 0.0334) <= half_ulp("0.0334")
+    assert sol.radius_x == pytest.approx(1.0, abs=1e-5)
+    assert math.isnan(sol.alpha) and math.isnan(sol.gamma)
+    # what it minimises: lambda_max(P_0) below that of (4.11)'s P_0
+    assert np.linalg.eigvalsh(sol.P)[-1] < np.linalg.eigvalsh(thesis_e0.initial.P)[-1]
+
+
+def test_objective_0_and_alpha_0_options(loop):
+    b = bounds_of(2.0)
+    with pytest.raises(OptionError, match="objective_0 must be one of 'condition', "
+                                          "'lambda_max'; got 'cond'"):
+        dobsym.stability_certificate(loop, b, rho=1.0, objective_0="cond")
+    with pytest.raises(OptionError, match="objective_0 must be one of 'condition', "
+                                          "'lambda_max'; got None"):
+        dobsym.stability_certificate(loop, b, rho=1.0, objective_0=None)
+    with pytest.raises(OptionError, match="alpha_0 must be finite and > 0"):
+        dobsym.stability_certificate(loop, b, rho=1.0, alpha_0=0.0)
+    with pytest.raises(OptionError, match="alpha_0 applies to objective_0='condition' only"):
+        dobsym.stability_certificate(loop, b, rho=1.0, alpha_0=0.1, objective_0="lambda_max")
+
+
 def test_delta_search_is_flat_around_1_33(cert2, table_cert):
     # thesis Table 4.1 reports delta_inf = 1.33; our 1-D search lands next to it and gains < 0.1 %
     found, fixed = cert2.attractive, table_cert.attractive
@@ -475,3 +588,23 @@ def test_reproduce_writes_figure_and_table(tmp_path):
     assert (tmp_path / "fig_4_3.png").stat().st_size > 10_000
     assert (tmp_path / "stability_table.txt").read_text().strip() == text.strip()
     assert "10.17" in text and "10.04" in text
+    # E_0 of Table 4.1 from (4.11) as printed, beside the thesis' P_0, tau_0 and cond(P_0)
+    assert "cond(P_0)" in text and "alpha 0.111" in text
+    assert "thesis [1, 0.14, -0.052; 0.14, 13.4, -0.7; -0.052, -0.7, 0.15]" in text
+    data = json.loads((tmp_path / "stability.json").read_text())
+    assert data["table_4_1"]["0"]["alpha"] == pytest.approx(ALPHA_TABLE, rel=1e-9)
+
+
+def test_fig_4_3_starts_on_the_boundary_of_the_table_E0(thesis_e0):
+    # Sec. 4.4.2 / Fig. 4.3: the study's trajectories start on the boundary of Table 4.1's E_0
+    # ((4.11) at delta_0 = 0.5, alpha = 0.111); (4.9) being an equality, the x-extreme points of
+    # E_0 are x(0) = +-1 (rho)
+    st_ = cs.stability_study()
+    e0 = st_.table_certificate.initial
+    np.testing.assert_allclose(e0.P, thesis_e0.initial.P, rtol=1e-6, atol=1e-9)
+    assert len(st_.trajectories) == 3
+    for tr in st_.trajectories:
+        assert e0.value(tr.xi[0]) == pytest.approx(1.0, rel=1e-9)
+        assert np.max(np.abs(tr.x)) < 1.0 + 1e-6
+    x0 = sorted(tr.x[0, 0] for tr in st_.trajectories[:2])
+    np.testing.assert_allclose(x0, [-1.0, 1.0], atol=1e-5)

@@ -6,8 +6,9 @@ True plant (4.12): ``x' = (1 + beta) x + u + w~(t)`` with ``w~ = sin t``; design
 gains ``Kx = -2``, ``K_{w,0} = -1`` and the ESO (r = 0) with ``L = [41, 400]^T``.
 
 The stability study of Sec. 4.4.2 (:func:`stability_study`, :func:`reproduce`) applies Thm 4.2.1
-with rho = 1 and the bounds (4.15), simulates trajectories of the true plant from the boundary of
-E_0 (Fig. 4.3), and compares the LMI-certified coupling limit with the true instability threshold
+with rho = 1 and the bounds (4.15), solves (4.11) as printed for E_0 (Table 4.1 at the thesis'
+delta_0 and alpha), simulates trajectories of the true plant from the boundary of that E_0
+(Fig. 4.3), and compares the LMI-certified coupling limit with the true instability threshold
 (thesis: 10.04 and 10.17) and with the limit beta < 1 of ``u = -2 x``.
 """
 
@@ -16,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import casadi as ca
 import numpy as np
@@ -40,7 +41,10 @@ __all__ = [
     "stability_study",
 ]
 
-#: The numbers printed in Sec. 4.4.2 and Table 4.1 (beta = 2).
+#: The numbers printed in Sec. 4.4.2 and Table 4.1 (beta = 2). ``alpha_0`` is not printed: it
+#: is alpha of (4.11), ``P_0 = alpha P`` with ``lambda_min(P) = 1`` at the optimum, read off the
+#: printed P_0 as ``lambda_min(P_0) = 0.1109`` (3 digits, like the table); ``cond_P0`` is the
+#: condition number of the printed P_0 (121.19 from its rounded entries; not printed itself).
 COUPLED_THESIS = {
     "beta_lmi": 10.04,
     "beta_unstable": 10.17,
@@ -49,6 +53,7 @@ COUPLED_THESIS = {
     "delta_inf": 1.33, "tau_inf": 5.57, "gamma_1_inf": 0.0, "gamma_2_inf": 1.33,
     "P_0": [[1, 0.14, -0.052], [0.14, 13.4, -0.70], [-0.052, -0.70, 0.15]],
     "delta_0": 0.5, "tau_0": 0.1, "gamma_1_0": 0.0, "gamma_2_0": 0.5,
+    "alpha_0": 0.111, "cond_P0": 121.2,
 }
 
 
@@ -179,16 +184,19 @@ class StabilityStudy:
     delta_lmi_no_ball: float
     beta_unstable: float
     beta_no_compensation: float
+    #: (4.11) at the thesis' delta_0 = 0.5 with alpha optimised rather than fixed at 0.111
+    alpha_certificate: StabilityCertificate | None = None
 
 
 def stability_study(
     *, beta: float = 2.0, t_final: float = 10.0,
     progress: Callable[[float, str], None] | None = None,
 ) -> StabilityStudy:
-    """Thm 4.2.1 on Sec. 4.4: certificate at ``beta`` (searched delta, and delta_inf = 1.33 /
-    delta_0 = 0.5 as in Table 4.1), three trajectories from the boundary of E_0, the certified
-    limits with and without (4.9), and the true instability thresholds with and without
-    ``K_{w,0} w_hat``."""
+    """Thm 4.2.1 on Sec. 4.4: certificate at ``beta`` (searched delta and alpha; and delta_inf =
+    1.33, delta_0 = 0.5, alpha_0 = 0.111 as in Table 4.1; and delta_0 = 0.5 with alpha
+    optimised), three trajectories from the boundary of Table 4.1's E_0 (Fig. 4.3; the searched
+    E_0 if that one is not certified), the certified limits with and without (4.9), and the true
+    instability thresholds with and without ``K_{w,0} w_hat``."""
     from ..observer import ESO
     from ..stability import (
         certify_coupling,
@@ -200,13 +208,18 @@ def stability_study(
     report = progress if progress is not None else (lambda f, m="": None)
     loop = stability_loop()
     report(0.05, "certificate, beta = 2")
+    T = COUPLED_THESIS
     cert = stability_certificate(loop, coupling_bounds(beta), rho=1.0)
-    table = stability_certificate(loop, coupling_bounds(beta), rho=1.0, delta_inf=1.33,
-                                  delta_0=0.5)
+    d_inf, d_0 = cast(float, T["delta_inf"]), cast(float, T["delta_0"])
+    table = stability_certificate(loop, coupling_bounds(beta), rho=1.0, delta_inf=d_inf,
+                                  delta_0=d_0, alpha_0=cast(float, T["alpha_0"]))
+    free = stability_certificate(loop, coupling_bounds(beta), rho=1.0, delta_inf=d_inf,
+                                 delta_0=d_0)
     report(0.25, "trajectories from E_0")
     trajs: tuple[CoupledTrajectory, ...] = ()
-    if cert.feasible and cert.initial is not None:
-        e0 = cert.initial
+    fig_cert = table if table.feasible else cert
+    if fig_cert.feasible and fig_cert.initial is not None:
+        e0 = fig_cert.initial
         # the extreme points of E_0 in x (both signs) and a point with a large observer error
         d_x = np.linalg.solve(e0.shape, np.array([1.0, 0.0, 0.0]))
         dirs = (d_x, -d_x, np.array([0.0, 0.0, 1.0]))
@@ -225,7 +238,7 @@ def stability_study(
     L = [[41.0], [400.0]]
     unstable = instability_threshold(case.model, -2.0, -1.0, eso, L, 1.0, bracket=(0.0, 20.0))
     no_comp = instability_threshold(case.model, -2.0, 0.0, eso, L, 1.0, bracket=(0.0, 20.0))
-    return StabilityStudy(cert, table, trajs, lim, d_lim, lim2, d_lim2, unstable, no_comp)
+    return StabilityStudy(cert, table, trajs, lim, d_lim, lim2, d_lim2, unstable, no_comp, free)
 
 
 def _fmt_matrix(M: object) -> str:
@@ -251,7 +264,8 @@ def study_table(st: StabilityStudy) -> str:
         f"{'stability limit without K_w0 w_hat (u = -2 x_hat)':<52}"
         f"{st.beta_no_compensation:<24.4f}{T['beta_no_compensation']:<12}",
         "",
-        f"Table 4.1 (beta = 2), delta fixed at the thesis' values; certified: {c.feasible}",
+        f"Table 4.1 (beta = 2), delta_inf, delta_0 and alpha_0 fixed at the thesis' values; "
+        f"certified: {c.feasible}",
     ]
     for tag, sol, key in (("inf", c.attractive, "_inf"), ("0", c.initial, "_0")):
         if sol is None:
@@ -262,26 +276,37 @@ def study_table(st: StabilityStudy) -> str:
         for name, val in (("delta", sol.delta), ("tau", sol.tau), ("gamma_1", sol.gamma_1),
                           ("gamma_2", sol.gamma_2)):
             lines.append(f"  {name + '_' + tag:<13}{val:<14.4g}thesis {T[name + key]}")
+        if tag == "0":
+            lines.append(f"  {'cond(P_0)':<13}{np.linalg.cond(sol.P):<14.4g}thesis "
+                         f"{T['cond_P0']} (of the printed P_0); alpha {sol.alpha:.4g}, "
+                         f"gamma {sol.gamma:.5g}")
         lines.append(f"  radius of E_{tag}^perp (LHS of 4.9): {sol.radius_x:.4g}")
+    lines += ["", "(4.11) as printed: min gamma, P_0 = alpha P, I <= P <= gamma I, (4.9) held; "
+              "among the P_0 of that gamma, the one with the smallest P_0,xx."]
+    for label, cc in (("alpha optimised, delta_0 = 0.5", st.alpha_certificate),
+                      ("alpha and delta searched", st.certificate)):
+        e0 = None if cc is None else cc.initial
+        if e0 is not None:
+            lines.append(f"  {label + ':':<33} alpha_0 = {e0.alpha:.4g}, gamma = {e0.gamma:.5g}, "
+                         f"delta_0 = {e0.delta:.4g}, tau_0 = {e0.tau:.4g}, P_0 = "
+                         f"{_fmt_matrix(e0.P)}")
+    lines += ["  Table 4.1's P_0 is (4.11) solved at alpha = 0.111; it is not the optimum over "
+              "alpha: gamma falls further, down to the alpha above, (4.9) staying an equality."]
     s = st.certificate
-    if s.attractive is not None and s.initial is not None:
-        lam0 = np.linalg.eigvalsh(s.initial.P)[-1]
-        lines += ["", f"delta searched: delta_inf = {s.attractive.delta:.4g} "
-                  f"(E_inf^perp radius {s.attractive.radius_x:.4g}), delta_0 = "
-                  f"{s.initial.delta:.4g} (E_0 lambda_max {lam0:.4g})"]
-    lines += ["", "E_0 here minimises lambda_max(P_0) with (4.9) imposed (our convex reading of "
-              "(4.11)); the thesis minimises the condition number, hence a different P_0."]
+    if s.attractive is not None:
+        lines += [f"  delta_inf searched: {s.attractive.delta:.4g} (E_inf^perp radius "
+                  f"{s.attractive.radius_x:.4g})"]
     return "\n".join(lines)
 
 
 def study_figure(st: StabilityStudy):
-    """Fig. 4.3: trajectories from E_0 stay in B_r and approach E_inf^perp."""
+    """Fig. 4.3: trajectories from Table 4.1's E_0 stay in B_r and approach E_inf^perp."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cert = st.certificate
+    cert = st.table_certificate if st.table_certificate.feasible else st.certificate
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True)
     r_inf = cert.attractive.radius_x if cert.attractive is not None else np.nan
     for k, tr in enumerate(st.trajectories):
@@ -332,7 +357,8 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
         "table_4_1": {
             tag: None if sol is None else {
                 "P": sol.P.tolist(), "delta": sol.delta, "tau": sol.tau,
-                "gamma_1": sol.gamma_1, "gamma_2": sol.gamma_2, "radius_x": sol.radius_x}
+                "gamma_1": sol.gamma_1, "gamma_2": sol.gamma_2, "radius_x": sol.radius_x,
+                **({"alpha": sol.alpha, "gamma": sol.gamma} if tag == "0" else {})}
             for tag, sol in (("inf", c.attractive), ("0", c.initial))
         },
     }

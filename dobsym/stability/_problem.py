@@ -195,29 +195,29 @@ class _LMIProblem:
         vals = self._values() if status in ("optimal", "optimal_inaccurate") else None
         if vals is None:
             return None, math.nan, status
+        v = vals[4]  # the objective (gamma* for "condition") is the merit of the delta search
         if self.z is not None:
             vals = self._tie_break(vals)
-        P0, tau, g1, g2, v, z = vals
+        P0, tau, g1, g2, gamma, z = vals
         sol = check_solution(self.loop, bounds, P0, delta, tau, g1, g2, rho=self.rho,
                              margin=self.eps / 10, status=status)
         if self.z is not None:
-            sol = dataclasses.replace(sol, alpha=1.0 / z, gamma=v)
+            sol = dataclasses.replace(sol, alpha=1.0 / z, gamma=gamma)
         return sol, v, status
 
     def _tie_break(
         self, vals: tuple[np.ndarray, float, float, float, float, float]
     ) -> tuple[np.ndarray, float, float, float, float, float]:
         """(4.11) at its optimal alpha: the point of the optimal face with the smallest
-        ``trace(P_0,xx)`` (the stage-1 point if that solve fails)."""
+        ``trace(P_0,xx)``, with its own gamma (<= gamma* (1 + 1e-6)); the stage-1 point if that
+        solve fails."""
         v, z = vals[4], vals[5]
         self.z_fix.value = z
         self.v_cap.value = v * (1 + _FACE)
         if _clarabel(self.face) not in ("optimal", "optimal_inaccurate"):
             return vals
         face = self._values()
-        if face is None:
-            return vals
-        return (*face[:4], v, z)
+        return vals if face is None else (*face[:5], z)
 
 
 def delta_grid(loop: CoupledLoop, deltas: Sequence[float] | None) -> np.ndarray:
