@@ -64,6 +64,7 @@ class CRun:
     rc: np.ndarray  # (N,) return codes
     u: np.ndarray  # (N, m)
     eta: np.ndarray  # (N, l) state after each step
+    rc_applied: np.ndarray | None = None  # (N,) codes of <name>_set_applied_input (0: own mode)
 
 
 @dataclass(frozen=True, eq=False)
@@ -235,10 +236,12 @@ def run_c(
     """Run the compiled C step on the samples ``y`` (N, p) through the C harness.
 
     With ``u_applied`` (N, m), ``<name>_set_applied_input`` is called with row k before step k
-    (replay of a recorded trace); without it the step feeds back its own output. ``eta0`` and
-    ``u_prev0`` set the initial state (zeros by default). Non-finite entries of ``y`` are
-    passed through (they exercise the error path). ``wrapper`` prefixes the command (e.g.
-    ``("valgrind", "--error-exitcode=99")``). The harness is (re)built with ``cflags``.
+    (replay of a recorded trace; a row it refuses, e.g. NaN, leaves the step's own output in
+    place, and its return code is ``CRun.rc_applied``); without it the step feeds back its own
+    output. ``eta0`` and ``u_prev0`` set the initial state (zeros by default). Non-finite or
+    out-of-range entries of ``y`` are passed through (they exercise the error path).
+    ``wrapper`` prefixes the command (e.g. ``("valgrind", "--error-exitcode=99")``). The
+    harness is (re)built with ``cflags``.
     """
     Y = np.atleast_2d(np.asarray(y, dtype=float))
     if Y.shape[1] != package.ny:
@@ -269,9 +272,9 @@ def run_c(
                           f"{proc.returncode}):\n{proc.stderr[-4000:]}", status=proc.returncode,
                           log=proc.stderr)
     out = np.array([[float(v) for v in row.split()] for row in proc.stdout.splitlines()])
-    out = out.reshape(N, 1 + package.nu + package.nx)
-    return CRun(rc=out[:, 0].astype(int), u=out[:, 1 : 1 + package.nu],
-                eta=out[:, 1 + package.nu :])
+    out = out.reshape(N, 2 + package.nu + package.nx)
+    return CRun(rc=out[:, 0].astype(int), u=out[:, 2 : 2 + package.nu],
+                eta=out[:, 2 + package.nu :], rc_applied=out[:, 1].astype(int))
 
 
 def _rel(diff: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -293,6 +296,7 @@ def verify_c(
     cflags: str = STRICT_CFLAGS,
     cc: str = "gcc",
     make: str = "make",
+    input_max: float | None = None,
 ) -> CVerification:
     """Generate, build and run the C step; compare it with the Python/CasADi step.
 
@@ -301,6 +305,9 @@ def verify_c(
     by default) together with the harness, and fed the samples and applied inputs of a recorded
     closed-loop trace (``trace``, or :func:`record_trace` of ``steps`` samples). Its u and
     carried state are compared with those of ``controller.step`` along the trace.
+    ``input_max`` is passed to :func:`generate_c`; by default the package's ``INPUT_MAX`` is
+    widened to the peak magnitude of the trace's y and applied inputs when they exceed it (a
+    diverging loop: its arithmetic is still checked), never beyond ``STATE_MAX``.
 
     Returns
     -------
@@ -321,7 +328,11 @@ def verify_c(
         raise ModelError("the trace must be finite (NaN/Inf samples are tested with run_c)")
     if shutil.which(cc) is None:
         raise CBuildError(f"the C compiler {cc!r} was not found on PATH")
-    pkg = generate_c(ctrl, out_dir, name=name, precision=precision)
+    pkg = generate_c(ctrl, out_dir, name=name, precision=precision, input_max=input_max)
+    peak = float(max(np.abs(tr.y).max(), np.abs(tr.u_prev).max()))
+    if input_max is None and pkg.input_max < peak:
+        pkg = generate_c(ctrl, out_dir, name=name, precision=precision,
+                         input_max=min(peak, pkg.state_max))
     log = _make(pkg, "all", cflags=cflags, cc=cc, make=make)
     run = run_c(pkg, tr.y, u_applied=tr.u_prev, eta0=tr.eta[0], u_prev0=tr.u_prev[0],
                 cflags=cflags, cc=cc, make=make)
