@@ -253,7 +253,11 @@ def test_generated_c_agrees_with_python_over_1000_steps(which, pred, eso, sample
     else:
         ctrl = dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS,
                                            method=which.split("_")[1])
-    v = dobsym.verify_c(ctrl, tmp_path, steps=1000, name="dobp_osc")
+    # issue 12: the C never stores a state beyond STATE_MAX (4.3e302 for this step, the bound
+    # under which its update cannot overflow); the diverging ZOH loop passes it after ~980
+    # samples (1.9e305 at 1000), so that trace stops at 960
+    steps = 960 if which == "sec54_zoh" else 1000
+    v = dobsym.verify_c(ctrl, tmp_path, steps=steps, name="dobp_osc")
     assert v.cflags == "-std=c99 -Wall -Wextra -pedantic -Werror -O2"
     assert "-Werror" in v.build_log and "warning" not in v.build_log.lower()
     assert v.package.nx == ctrl.state_size == 16
