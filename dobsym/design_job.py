@@ -15,8 +15,10 @@
 - writes ``design.json``, ``report.md`` with its plots and the C package ``c/`` (optionally
   built and verified against the Python step).
 
-All computations happen first; the files are written into a temporary folder that is renamed
-at the end, so a failure leaves no output folder.
+The output folder is checked first and the files are written into a temporary sibling folder
+(created before the computation, so an unwritable ``--out`` fails at once) that is renamed at
+the end, so a failure leaves no output folder; an existing one is replaced only when dobsym
+wrote it (:mod:`dobsym.design_io`).
 """
 
 from __future__ import annotations
@@ -24,8 +26,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +36,7 @@ import numpy as np
 from ._controller import SampledController, controller, predictor_controller
 from ._dobc import DOBC, dobc
 from .codegen import CPackage, generate_c
+from .design_io import MARKER, commit, prepare_output, staging, write_marker
 from .design_report import OrderComparison, order_comparison, order_figure, order_report
 from .design_schema import DesignSpec, ModelFileError
 from .errors import DesignError
@@ -369,21 +370,23 @@ def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: boo
     """Design (Thm 3.3.1 + ESO (3.17)), then write ``design.json``, ``report.md`` with the
     plots, and the C package ``c/`` into ``out_dir``.
 
-    All computations happen first; the files are written into a temporary sibling folder that
-    is renamed to ``out_dir`` at the end, so an error leaves no output folder. An existing
-    ``out_dir`` is replaced only with ``force=True``. With ``verify=True`` the C package is
-    built and checked by :func:`dobsym.verify_c`; a failed check raises :class:`DesignError`.
+    ``out_dir`` is checked first (:func:`dobsym.design_io.prepare_output`); the files are
+    written into a temporary sibling folder, with the marker ``.dobsym-design`` last, that is
+    renamed to ``out_dir`` at the end (:func:`dobsym.design_io.commit`), so an error, SIGINT or
+    SIGTERM leaves no output folder. An existing ``out_dir`` is replaced only with
+    ``force=True``, and only when dobsym wrote it and it holds nothing else: never the current
+    folder, a parent of it or of the model file (``spec.source``). With ``verify=True`` the C
+    package is built and checked by :func:`dobsym.verify_c`; a failed check raises
+    :class:`DesignError`. A refused or unwritable ``out_dir`` raises
+    :class:`~dobsym.design_io.OutputFolderError` (or ``OutputExistsError``, a
+    ``FileExistsError``).
     """
     out = Path(out_dir)
-    if out.exists() and not force:
-        raise FileExistsError(f"{out} already exists (pass force=True / --force to replace it)")
-    design, eso, L, ctrl, poles, eigs, lmi = _compute(spec)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    tmp.chmod(0o777 & ~umask)  # mkdtemp creates 0700; the result is an ordinary folder
-    try:
+    source = Path(spec.source)
+    target = prepare_output(out, force=force,
+                            protect=[source] if spec.text and source.is_file() else [])
+    with staging(target) as tmp:
+        design, eso, L, ctrl, poles, eigs, lmi = _compute(spec)
         pkg = generate_c(ctrl, tmp / "c", name=spec.name, precision=spec.precision)
         ver = None
         if verify:
@@ -408,16 +411,9 @@ def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: boo
         if spec.text:
             (tmp / "model.toml").write_text(spec.text, encoding="utf-8")
             written.append(tmp / "model.toml")
-        old = None
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            os.replace(out, old / out.name)
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        write_marker(tmp)
+        written.append(tmp / MARKER)
+        commit(tmp, target)
     files = tuple(out / p.relative_to(tmp) for p in written) + tuple(
         out / "c" / p.name for p in pkg.files)
     pkg_out = CPackage(**{**pkg.__dict__, "out_dir": out / "c",
