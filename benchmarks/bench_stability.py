@@ -33,11 +33,20 @@ def main() -> None:
     rows = [
         ("one Clarabel solve of (4.8)+(4.10), delta fixed (compiled)",
          timed(lambda: prob.solve(b2, 1.33), 10)),
-        ("stability_certificate, beta = 2, delta fixed (1.33 / 0.5)",
+        ("stability_certificate, beta = 2, delta fixed (1.33 / 0.5), (4.11)",
          timed(lambda: dobsym.stability_certificate(loop, b2, rho=1.0, delta_inf=1.33,
                                                     delta_0=0.5))),
+        ("stability_certificate, beta = 2, delta fixed, alpha_0 = 0.111",
+         timed(lambda: dobsym.stability_certificate(loop, b2, rho=1.0, delta_inf=1.33,
+                                                    delta_0=0.5, alpha_0=0.111))),
+        ("stability_certificate, beta = 2, delta fixed, E_0 by lambda_max",
+         timed(lambda: dobsym.stability_certificate(loop, b2, rho=1.0, delta_inf=1.33,
+                                                    delta_0=0.5, objective_0="lambda_max"))),
         ("stability_certificate, beta = 2, delta searched",
          timed(lambda: dobsym.stability_certificate(loop, b2, rho=1.0))),
+        ("stability_certificate, beta = 2, delta searched, E_0 by lambda_max",
+         timed(lambda: dobsym.stability_certificate(loop, b2, rho=1.0,
+                                                    objective_0="lambda_max"))),
         ("certify_coupling, beta = 9.5 (with 4.9)",
          timed(lambda: dobsym.certify_coupling(loop, coupling_bounds(9.5), rho=1.0))),
         ("max_coupling, bracket (2, 10.3), tol 1e-3, with (4.9)",
@@ -51,9 +60,9 @@ def main() -> None:
                                                     1.0, bracket=(0.0, 20.0)))),
     ]
     base = rows[0][1]
-    print(f"{'case':<62}{'time (s)':>10}{'x one solve':>13}")
+    print(f"{'case':<70}{'time (s)':>10}{'x one solve':>13}")
     for name, t in rows:
-        print(f"{name:<62}{t:>10.4f}{t / base:>13.1f}")
+        print(f"{name:<70}{t:>10.4f}{t / base:>13.1f}")
 
 
 if __name__ == "__main__":
