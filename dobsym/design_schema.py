@@ -43,7 +43,15 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
     precision = "double"                 # or "float"
 
 Every problem is a :class:`ModelFileError` naming the key (``model.Bw``, ``observer.poles``,
-``model.A[1][0]``) and the problem.
+``model.A[1][0]``) and the problem. The full reference of the format (every key, its type and
+default) is ``codegen/FORMAT.md``, installed with the examples as ``dobsym.model_files``.
+
+Limits (checked before anything is computed; a file beyond them is refused, exit status 2):
+the file must be a regular file of at most ``MAX_FILE_BYTES`` = 1 MB of UTF-8 text (at most
+that much is read), arrays at most 2-D (a matrix is an array of rows); n, m, q, p and the rows
+of Cz at most ``MAX_DIM`` = 200, ``design.r`` at most ``MAX_R`` = 10, the ESO order
+l = n + (r+1) q at most ``MAX_ORDER`` = 200 and the delay line (h / Ts) m, the delayed inputs
+the controller carries, at most ``MAX_DELAY_INPUTS`` = 2000.
 
 Input delay (``model.delay = h > 0``): the controller (:mod:`dobsym.design_job`) is the
 sampled ESO (5.14a), fed u(t - h), + DOBP (5.14b)/(5.16) with horizon Dt = h (Thm 5.2.1,
@@ -64,6 +72,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,7 +85,19 @@ from .codegen import Precision, _check_name
 from .errors import ModelError
 from .model import DisturbedModel
 
-__all__ = ["LAWS", "DesignSpec", "ModelFileError", "load_design_file", "parse_design"]
+__all__ = ["LAWS", "MAX_DELAY_INPUTS", "MAX_DIM", "MAX_FILE_BYTES", "MAX_ORDER", "MAX_R",
+           "DesignSpec", "ModelFileError", "load_design_file", "parse_design"]
+
+#: Largest model file read (bytes); at most this much + 1 is read.
+MAX_FILE_BYTES = 1_000_000
+#: Largest n, m, q, p of a model file.
+MAX_DIM = 200
+#: Largest design.r (derivatives of w fed forward).
+MAX_R = 10
+#: Largest ESO order l = n + (r+1) q (the ESO construction grows fast with l).
+MAX_ORDER = 200
+#: Largest delay line of a delayed model: (h / Ts) m delayed inputs carried by the controller.
+MAX_DELAY_INPUTS = 2000
 
 #: The laws of a delayed model (``design.law``): the DOBC gain on the prediction, or Kx only.
 LAWS = ("dobc", "state")
@@ -145,14 +166,17 @@ def _section(data: Mapping[str, Any], sec: str) -> Mapping[str, Any]:
     return val
 
 
-def _check_numbers(key: str, value: Any) -> None:
+def _check_numbers(key: str, value: Any, depth: int = 0) -> None:
     """Name the first entry of a nested list that is not a number, or a ragged row."""
     if isinstance(value, bool) or isinstance(value, str):
-        raise ModelFileError(key, f"expected a number, got {value!r} ({type(value).__name__})")
+        raise ModelFileError(key, f"expected a number, got {value!r:.60} "
+                             f"({type(value).__name__})")
     if isinstance(value, (int, float)):
         return
     if not isinstance(value, list):
         raise ModelFileError(key, f"expected a number or an array, got {type(value).__name__}")
+    if depth >= 2:
+        raise ModelFileError(key, "arrays nest at most 2 deep (a matrix is an array of rows)")
     lengths = {len(v) for v in value if isinstance(v, list)}
     if any(isinstance(v, list) for v in value) and (
         len(lengths) > 1 or not all(isinstance(v, list) for v in value)
@@ -160,7 +184,7 @@ def _check_numbers(key: str, value: Any) -> None:
         sizes = [len(v) if isinstance(v, list) else "a number" for v in value]
         raise ModelFileError(key, f"rows must all have the same length; got {sizes}")
     for i, v in enumerate(value):
-        _check_numbers(f"{key}[{i}]", v)
+        _check_numbers(f"{key}[{i}]", v, depth + 1)
 
 
 def _matrix(key: str, value: Any, **kw: Any) -> np.ndarray:
@@ -173,17 +197,20 @@ def _matrix(key: str, value: Any, **kw: Any) -> np.ndarray:
 
 def _number(key: str, value: Any, *, positive: bool = False, integer: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ModelFileError(key, f"expected a number, got {value!r} ({type(value).__name__})")
+        raise ModelFileError(key, f"expected a number, got {value!r:.60} "
+                             f"({type(value).__name__})")
     if integer and (not isinstance(value, int) or value < 0):
-        raise ModelFileError(key, f"must be a non-negative integer; got {value!r}")
+        raise ModelFileError(key, f"must be a non-negative integer; got {value!r:.60}")
     if not math.isfinite(value) or (positive and value <= 0):
-        raise ModelFileError(key, f"must be finite{' and > 0' if positive else ''}; got {value!r}")
+        raise ModelFileError(key, f"must be finite{' and > 0' if positive else ''}; got "
+                             f"{value!r:.60}")
     return value
 
 
 def _choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in choices:
-        raise ModelFileError(key, f"must be one of {', '.join(map(repr, choices))}; got {value!r}")
+        raise ModelFileError(key, f"must be one of {', '.join(map(repr, choices))}; got "
+                             f"{value!r:.60}")
     return value
 
 
@@ -240,6 +267,8 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
          _matrix("design.R", d["R"], rows=model.m, cols=model.m, rows_label=f"m = {model.m}",
                  cols_label=f"m = {model.m}"))
     r = int(_number("design.r", d.get("r", 0), integer=True))
+    if r > MAX_R:
+        raise ModelFileError("design.r", f"r = {r} is over the limit of {MAX_R} derivatives")
     if "law" in d and delay == 0:
         raise ModelFileError("design.law", "only applies to a delayed model (model.delay > 0)")
     law = _choice("design.law", d.get("law", "dobc"), LAWS)
@@ -249,6 +278,11 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
     method = _choice("sampling.method", smp.get("method", "zoh"), ("zoh", "foh"))
     if delay > 0:
         _check_delay_on_grid(delay, Ts)
+        line = round(delay / Ts) * model.m
+        if line > MAX_DELAY_INPUTS:
+            raise ModelFileError("model.delay", f"h / Ts = {round(delay / Ts)} samples of m = "
+                                 f"{model.m} inputs is a delay line of {line} inputs, over the "
+                                 f"limit of {MAX_DELAY_INPUTS}")
     lims = _saturation(sec["saturation"], model)
     cg = sec["codegen"]
     precision = cast(Precision, _choice("codegen.precision", cg.get("precision", "double"),
@@ -268,6 +302,7 @@ def _model(mdl: Mapping[str, Any]) -> tuple[DisturbedModel, float]:
     """The [model] table: the DisturbedModel (2.8)/(5.1) and its input delay h >= 0."""
     mats: dict[str, Any] = {k: _matrix(f"model.{k}", mdl[k])
                             for k in ("A", "Bu", "Bw", "Cy", "Cz") if k in mdl}
+    _check_sizes(mats)
     delay = _number("model.delay", mdl.get("delay", 0.0))
     if delay < 0:
         raise ModelFileError("model.delay", f"must be >= 0; got {delay!r}")
@@ -281,6 +316,16 @@ def _model(mdl: Mapping[str, Any]) -> tuple[DisturbedModel, float]:
     return model, delay
 
 
+def _check_sizes(mats: Mapping[str, np.ndarray]) -> None:
+    """n, m, q, p (the rows of A, the columns of Bu and Bw, the rows of Cy) and the rows of Cz
+    within MAX_DIM."""
+    for key, axis, what in (("A", 0, "n"), ("A", 1, "n"), ("Bu", 1, "m"), ("Bw", 1, "q"),
+                            ("Cy", 0, "p"), ("Cz", 0, "the rows of Cz")):
+        if key in mats and mats[key].shape[axis] > MAX_DIM:
+            raise ModelFileError(f"model.{key}", f"{what} = {mats[key].shape[axis]} is over the "
+                                 f"limit of {MAX_DIM} (shape {mats[key].shape})")
+
+
 def _observer(obs: Mapping[str, Any], model: DisturbedModel, r: int) -> dict[str, Any]:
     """The [observer] table: exactly one of L, poles (with structure), bandwidth or region
     (with delta), checked against the augmented order l = n + (r+1) q and p."""
@@ -291,6 +336,9 @@ def _observer(obs: Mapping[str, Any], model: DisturbedModel, r: int) -> dict[str
     if "delta" in obs and "region" not in obs:
         raise ModelFileError("observer.delta", "only applies with observer.region")
     l = model.n + (r + 1) * model.q
+    if l > MAX_ORDER:
+        raise ModelFileError("observer", f"the ESO order l = n + (r+1) q = {l} is over the limit "
+                             f"of {MAX_ORDER}; lower design.r or the size of w")
     observer: dict[str, Any]
     if "L" in obs:
         observer = {"L": _matrix("observer.L", obs["L"], rows=l, cols=model.p,
@@ -341,18 +389,49 @@ def load_design_file(path: str | os.PathLike[str]) -> DesignSpec:
         # no-redef when checked as Python >= 3.11; unused when checked as 3.10 (no tomllib)
         import tomli as tomllib  # type: ignore[no-redef, unused-ignore]
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ModelFileError("(file)", f"cannot read {p}: {exc.strerror}") from None
+    text = _read_text(p)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError("(file)", f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ModelFileError("(file)", "nested too deeply (arrays and tables of a model file "
+                             "nest a few levels at most)") from None
     stem = "".join(c if c.isalnum() or c == "_" else "_" for c in p.stem) or "controller"
     if stem[0].isdigit():
         stem = "m_" + stem
     return parse_design(data, source=str(p), name=stem, text=text)
+
+
+def _read_text(p: Path) -> str:
+    """The text of a regular file of at most MAX_FILE_BYTES (never more is read)."""
+    try:
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; no effect on a regular file
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise ModelFileError("(file)", f"cannot read {p}: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ModelFileError("(file)", f"{p} is not a regular file (a folder, device or "
+                                 "pipe); give a TOML model file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise ModelFileError("(file)", f"{p} is {st.st_size} bytes, over the limit of "
+                                 f"{MAX_FILE_BYTES} bytes for a model file")
+        with os.fdopen(os.dup(fd), "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ModelFileError("(file)", f"cannot read {p}: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+    if len(raw) > MAX_FILE_BYTES:
+        raise ModelFileError("(file)", f"{p} grew over the limit of {MAX_FILE_BYTES} bytes "
+                             "while being read")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelFileError("(file)", f"not UTF-8 text (byte {exc.start}: "
+                             f"{raw[exc.start:exc.start + 1]!r})") from None
 
 
 def _check_delay_on_grid(h: float, Ts: float) -> None:
