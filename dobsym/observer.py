@@ -31,7 +31,6 @@ from ._placement import (
     _deal,
     _decoupled_channels,
     _is_nested,
-    _obsv,
     _place_decoupled,
     _place_mimo,
     _place_siso,
@@ -324,9 +323,11 @@ class ESO:
         candidates = [np.eye(self.p)[i] for i in range(self.p)] + [np.ones(self.p)]
         best = None
         for f in candidates:
-            O = _obsv(self.A, f @ self.C)
-            c = np.linalg.cond(_balanced_obsv(self.A, f @ self.C))
-            if np.linalg.matrix_rank(O) == self.l and (best is None or c < best[0]):
+            fC = (f @ self.C).reshape(1, -1)
+            if uncontrollable_block(self.A.T, fC.T).size:  # not observable from f^T y
+                continue
+            c = np.linalg.cond(_balanced_obsv(self.A, fC))
+            if best is None or c < best[0]:
                 best = (c, f)
         if best is None:
             raise DesignError(
