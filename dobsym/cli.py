@@ -7,9 +7,13 @@ Subcommands
 ``dobsym reproduce NAME [--out DIR]``
     Reproduce a thesis study (figures, tables) into an output folder; ``all`` runs every study
     that is available. Each study lives in its example module as ``reproduce(out_dir, progress)``.
-``dobsym design [MODEL.toml] --out DIR [--verify] [--force]``
-    Design the DOBC + ESO of a TOML model file (see ``codegen/``; no file: the built-in MAGLEV)
-    and write ``design.json``, ``report.md`` with plots and the C package ``c/``.
+``dobsym design [MODEL.toml | --example NAME] --out DIR [--verify] [--force]``
+    Design the DOBC + ESO of a TOML model file (format: ``codegen/FORMAT.md``; no file: the
+    built-in MAGLEV; ``--example NAME``: a model file shipped with dobsym, listed by
+    ``--list-examples``) and write ``design.json``, ``report.md`` with plots and the C package
+    ``c/``. ``--force`` replaces only a folder an earlier ``dobsym design`` wrote.
+``dobsym --version``
+    Print the version.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 if TYPE_CHECKING:
     from .design_schema import DesignSpec
 
-__all__ = ["main", "REPRODUCERS", "builtin_maglev", "cli_design"]
+__all__ = ["main", "REPRODUCERS", "builtin_maglev", "cli_design", "example_files"]
 
 #: name -> "module:function" of a study's ``reproduce(out_dir: Path, progress) -> str`` (the
 #: function writes its outputs into ``out_dir`` and returns the text table it printed).
@@ -195,8 +199,12 @@ def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
                force: bool = False, stdout: Any = None, stderr: Any = None) -> int:
     """Body of ``dobsym design [MODEL.toml] --out DIR``; returns the exit status.
 
-    2: a bad model file (the message names the key), a violated design assumption, or an
-    existing output folder without ``--force``; 1: the C build or its verification failed.
+    2: a bad model file (the message names the key), a violated design assumption, an
+    output folder that exists (without ``--force``) or may not be replaced (``--force`` on a
+    folder dobsym did not write, the current folder, a parent of the model file), or that
+    cannot be written (the message names the path and the reason); 1: the C build or its
+    verification failed; 130: interrupted (SIGINT). SIGTERM exits with 143. Nothing is left
+    behind on failure.
     """
     from .design_job import run_design
     from .design_schema import ModelFileError, load_design_file
@@ -220,6 +228,13 @@ def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
     except (CBuildError, SolverError) as exc:
         say(err, f"dobsym design: {exc}")
         return 1
+    except OSError as exc:  # a file system failure not already named by the job
+        where = f"{exc.filename}: " if exc.filename is not None else ""
+        say(err, f"dobsym design: {where}{exc.strerror or exc}")
+        return 2
+    except KeyboardInterrupt:
+        say(err, "dobsym design: interrupted; no output written")
+        return 130
     d = res.design
     say(out, f"{spec.name}: {spec.source}")
     say(out, f"  Kx = {_fmt(d.Kx)}")
@@ -242,21 +257,80 @@ def _fmt(a: np.ndarray) -> str:
     return "[" + "; ".join(", ".join(f"{v:.6g}" for v in row) for row in np.atleast_2d(a)) + "]"
 
 
+def example_files() -> dict[str, Path]:
+    """The example model files shipped with dobsym (package data ``dobsym.model_files``, which
+    is ``codegen/`` in the source tree): name -> path."""
+    from importlib import resources
+
+    try:
+        root: Any = resources.files("dobsym.model_files")
+        found = {p.name[:-5]: Path(str(p)) for p in root.iterdir() if p.name.endswith(".toml")}
+    except (ModuleNotFoundError, OSError, TypeError):  # a checkout not (re)installed
+        found = {}
+    if not found:
+        here = Path(__file__).resolve().parent.parent / "codegen"
+        found = {p.stem: p for p in here.glob("*.toml")}
+    return dict(sorted(found.items()))
+
+
+def format_reference() -> Path | None:
+    """The model-file format reference ``FORMAT.md`` (installed copy or the checkout's)."""
+    files = example_files()
+    if not files:
+        return None
+    ref = next(iter(files.values())).parent / "FORMAT.md"
+    return ref if ref.is_file() else None
+
+
+def _list_examples() -> str:
+    lines = []
+    for name, path in example_files().items():
+        text = path.read_text(encoding="utf-8").splitlines()
+        desc = next((line.partition("=")[2].strip().strip('"') for line in text
+                     if line.startswith("description = ")),
+                    next((line.lstrip("# ") for line in text if line.startswith("#")), ""))
+        lines.append(f"{name:<20} {desc}")
+    return "\n".join(lines)
+
+
+def _design_parser(sub: Any) -> argparse.ArgumentParser:
+    examples = list(example_files())
+    ref = format_reference()
+    epilog = ("The model-file format (every key, type, default and the limits) is "
+              "codegen/FORMAT.md" + (f"\n(installed: {ref})" if ref else "") + ".\n"
+              f"Shipped examples (--example NAME): {', '.join(examples) or 'none'}.\n"
+              "--force replaces only a folder an earlier `dobsym design` wrote (it carries the "
+              "marker .dobsym-design)\nand that holds nothing else; never the current folder or "
+              "a parent of the model file.")
+    des = sub.add_parser("design", help="design DOBC + ESO from a TOML model file; write JSON, "
+                         "report and C (no file: the built-in MAGLEV)", epilog=epilog,
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    des.add_argument("model", nargs="?", default=None,
+                     help="TOML model file (format: codegen/FORMAT.md)")
+    des.add_argument("--example", choices=examples, metavar="NAME",
+                     help="design a model file shipped with dobsym (see --list-examples)")
+    des.add_argument("--list-examples", action="store_true",
+                     help="list the shipped example model files and exit")
+    des.add_argument("--out", help="output folder (must not exist, see --force); required")
+    des.add_argument("--verify", action="store_true", help="build the C and check it against "
+                     "the Python step (needs gcc and make)")
+    des.add_argument("--force", action="store_true", help="replace an output folder that an "
+                     "earlier dobsym design wrote")
+    return des
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``dobsym`` console command."""
+    from ._version import __version__
+
     parser = argparse.ArgumentParser(prog="dobsym", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--version", action="version", version=f"dobsym {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("demo", help="design the MAGLEV DOBC and print its gains beside the thesis'")
     rep = sub.add_parser("reproduce", help="reproduce a thesis study (figures and tables)")
     rep.add_argument("study", choices=[*REPRODUCERS, "all"])
     rep.add_argument("--out", default="dobsym-results", help="output folder (default: %(default)s)")
-    des = sub.add_parser("design", help="design DOBC + ESO from a TOML model file; write JSON, "
-                         "report and C (no file: the built-in MAGLEV)")
-    des.add_argument("model", nargs="?", default=None, help="TOML model file (see codegen/)")
-    des.add_argument("--out", required=True, help="output folder (must not exist)")
-    des.add_argument("--verify", action="store_true", help="build the C and check it against "
-                     "the Python step (needs gcc and make)")
-    des.add_argument("--force", action="store_true", help="replace an existing output folder")
+    des = _design_parser(sub)
     args = parser.parse_args(argv)
     if args.command == "demo":
         print(demo_text())
@@ -264,7 +338,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "reproduce":
         return _cmd_reproduce(args)
     if args.command == "design":
-        return cli_design(args.model, args.out, verify=args.verify, force=args.force)
+        if args.list_examples:
+            print(_list_examples())
+            return 0
+        if args.example is not None and args.model is not None:
+            des.error("give a model file or --example NAME, not both")
+        if args.out is None:
+            des.error("the following arguments are required: --out")
+        model = args.model if args.example is None else str(example_files()[args.example])
+        return cli_design(model, args.out, verify=args.verify, force=args.force)
     parser.error(f"unknown command {args.command!r}")  # pragma: no cover
     return 2
 

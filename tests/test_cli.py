@@ -51,3 +51,15 @@ def test_reproduce_gains_writes_files(tmp_path, capsys):
     assert abs(data["glucose"]["Kw"][0][0][0] - 1945.3) < 0.05  # thesis Sec. 3.6.1
     assert abs(data["maglev"]["Kx"][0][2] - 40061) < 0.5  # thesis Sec. 3.5.2
     assert "Glucose DOBC" in capsys.readouterr().out
+
+
+def test_version_prints_the_version(capsys):
+    import dobsym
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"dobsym {dobsym.__version__}"
+    res = subprocess.run([sys.executable, "-m", "dobsym.cli", "--version"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == f"dobsym {dobsym.__version__}"
