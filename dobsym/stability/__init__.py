@@ -3,7 +3,8 @@
 * the loop: :func:`coupled_loop` builds the closed loop (4.6) of plant + ESO (r = 0) + DOBC
   (:class:`CoupledLoop`); :class:`CouplingBounds` holds the bounds of Assumption 4.1;
 * the certificate: :func:`stability_certificate` solves (4.8)-(4.9) with (4.10)-(4.11)
-  (:class:`StabilityCertificate`); :func:`lmi_matrix` and :func:`check_solution` rebuild and
+  (:class:`StabilityCertificate`; E_0 by (4.11) as printed, ``P_0 = alpha P``, min gamma, or by
+  ``objective_0="lambda_max"``); :func:`lmi_matrix` and :func:`check_solution` rebuild and
   re-check (4.8)-(4.9) for given values (:class:`EllipsoidSolution`);
 * the searches: :func:`certify_coupling` (:class:`CouplingCheck`) and :func:`max_coupling` over
   the coupling level, :func:`instability_threshold` of the true loop (Sec. 4.4.2).
