@@ -296,12 +296,12 @@ def _list_examples() -> str:
 def _design_parser(sub: Any) -> argparse.ArgumentParser:
     examples = list(example_files())
     ref = format_reference()
-    epilog = ("The model-file format (every key, type, default and the limits) is "
-              "codegen/FORMAT.md" + (f"\n(installed: {ref})" if ref else "") + ".\n"
+    epilog = ("The model-file format (every key, type, default and the limits) is\n"
+              "codegen/FORMAT.md" + (f" (installed: {ref})" if ref else "") + ".\n"
               f"Shipped examples (--example NAME): {', '.join(examples) or 'none'}.\n"
-              "--force replaces only a folder an earlier `dobsym design` wrote (it carries the "
-              "marker .dobsym-design)\nand that holds nothing else; never the current folder or "
-              "a parent of the model file.")
+              "--force replaces only a folder an earlier `dobsym design` wrote (it carries the\n"
+              "marker .dobsym-design) and that holds nothing else; never the current folder,\n"
+              "one of its parents or a folder holding the model file.")
     des = sub.add_parser("design", help="design DOBC + ESO from a TOML model file; write JSON, "
                          "report and C (no file: the built-in MAGLEV)", epilog=epilog,
                          formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -311,7 +311,8 @@ def _design_parser(sub: Any) -> argparse.ArgumentParser:
                      help="design a model file shipped with dobsym (see --list-examples)")
     des.add_argument("--list-examples", action="store_true",
                      help="list the shipped example model files and exit")
-    des.add_argument("--out", help="output folder (must not exist, see --force); required")
+    des.add_argument("--out", metavar="DIR",
+                     help="output folder (must not exist, see --force); required")
     des.add_argument("--verify", action="store_true", help="build the C and check it against "
                      "the Python step (needs gcc and make)")
     des.add_argument("--force", action="store_true", help="replace an output folder that an "
