@@ -23,7 +23,8 @@ LAYERS: dict[str, int] = {
     "model": 1, "plant": 1,
     # 2: design
     "_dobc": 2, "preview": 2, "ocp": 2, "observer": 2, "lmi": 2, "predictor": 2,
-    "stability": 2, "_placement": 2,
+    "stability": 2, "_placement": 2, "_dobc_sampled": 2, "_discrete_eso": 2,
+    "_lmi_discrete": 2,
     # 3: controller
     "_controller_base": 3, "_controller": 3,
     # 4: engine: simulation, C generation and verification
