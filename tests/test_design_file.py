@@ -118,9 +118,17 @@ def test_existing_output_needs_force(tmp_path, capsys):
     rc, _, err = _run([str(CODEGEN / "maglev.toml"), "--out", str(out)], capsys)
     assert rc == 2 and "already exists" in err
     assert (out / "keep.txt").read_text() == "mine"
+    # issue 12 (data loss): --force replaces only a folder dobsym wrote itself; this one holds
+    # a user's file, so it is refused and the file survives (it used to be deleted)
     rc, _, err = _run([str(CODEGEN / "maglev.toml"), "--out", str(out), "--force"], capsys)
+    assert rc == 2 and "dobsym did not write it" in err
+    assert (out / "keep.txt").read_text() == "mine"
+    # a folder that dobsym wrote is replaced by --force
+    own = tmp_path / "own"
+    assert _run([str(CODEGEN / "maglev.toml"), "--out", str(own)], capsys)[0] == 0
+    rc, _, err = _run([str(CODEGEN / "maglev.toml"), "--out", str(own), "--force"], capsys)
     assert rc == 0, err
-    assert not (out / "keep.txt").exists() and (out / "design.json").exists()
+    assert (own / "design.json").exists()
     assert _leftovers(tmp_path) == []
 
 
