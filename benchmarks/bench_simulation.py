@@ -30,8 +30,8 @@ import casadi as ca
 import numpy as np
 
 import dobsym
-from dobsym.examples.glucose import run_study as glucose_study
-from dobsym.examples.maglev import controllers, rail_sine_velocity
+from dobsym.examples.glucose_study import run_study as glucose_study
+from dobsym.examples.maglev_study import controllers, rail_sine_velocity
 
 
 def _timed(fn, repeat: int = 1) -> tuple[float, object]:

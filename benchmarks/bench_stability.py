@@ -10,7 +10,7 @@ import statistics
 import time
 
 import dobsym
-from dobsym.examples.coupled_scalar import coupling_bounds, stability_loop
+from dobsym.examples.coupled_scalar_study import coupling_bounds, stability_loop
 from dobsym.stability._problem import _LMIProblem
 
 

@@ -487,7 +487,7 @@ def predictor_controller(
     eso : ESO
         The high-order ESO of the same model.
     L : array_like (l, p) or ObserverGain
-        Observer gain (e.g. :data:`dobsym.examples.delayed_oscillator.SEC54_L`).
+        Observer gain (e.g. :data:`dobsym.examples.delayed_oscillator_study.SEC54_L`).
     K : array_like (m, n) or (m, l)
         Feedback on x_hat(t + Dt) (FSA, 5.19: ``-[[45, 18]]`` in Sec. 5.4), or [Kx, Kw] on
         [x_hat(t + Dt); w_hat_r(t + Dt)] (a disturbance feedforward, see

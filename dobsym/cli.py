@@ -36,10 +36,10 @@ __all__ = ["main", "REPRODUCERS", "builtin_maglev", "cli_design", "example_files
 #: function writes its outputs into ``out_dir`` and returns the text table it printed).
 REPRODUCERS: dict[str, str] = {
     "gains": "dobsym.cli:reproduce_gains",
-    "maglev": "dobsym.examples.maglev:reproduce",
-    "glucose": "dobsym.examples.glucose:reproduce",
-    "stability": "dobsym.examples.coupled_scalar:reproduce",
-    "predictor": "dobsym.examples.delayed_oscillator:reproduce",
+    "maglev": "dobsym.examples.maglev_study:reproduce",
+    "glucose": "dobsym.examples.glucose_study:reproduce",
+    "stability": "dobsym.examples.coupled_scalar_study:reproduce",
+    "predictor": "dobsym.examples.delayed_oscillator_study:reproduce",
 }
 
 # thesis Sec. 3.5.2

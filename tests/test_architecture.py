@@ -143,9 +143,11 @@ def test_no_function_over_100_lines():
 def test_no_public_function_shadows_a_module():
     import types
 
-    shadowed = [name for name in dobsym.__all__
-                if not isinstance(getattr(dobsym, name), types.ModuleType)
-                and ((PKG / f"{name}.py").exists() or (PKG / name).is_dir())]
+    shadowed = [f"{pkg.__name__}.{name}" for pkg in (dobsym, dobsym.examples)
+                for name in pkg.__all__
+                if not isinstance(getattr(pkg, name), types.ModuleType)
+                and ((Path(pkg.__file__).parent / f"{name}.py").exists()
+                     or (Path(pkg.__file__).parent / name).is_dir())]
     assert not shadowed, f"public names that are also module names: {shadowed}"
     for name in ("dobc", "controller", "simulate"):  # the three that used to be both
         assert callable(getattr(dobsym, name)) and not (PKG / f"{name}.py").exists()

@@ -13,9 +13,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dobsym.examples.glucose import run_study as glucose_study
-from dobsym.examples.maglev import MAGLEV_SCENARIOS, rail_sine_velocity, rail_slope_velocity
-from dobsym.examples.maglev import run_study as maglev_study
+from dobsym.examples.glucose_study import run_study as glucose_study
+from dobsym.examples.maglev_study import MAGLEV_SCENARIOS, rail_sine_velocity, rail_slope_velocity
+from dobsym.examples.maglev_study import run_study as maglev_study
 
 # --------------------------------------------------------------------------------------------
 # MAGLEV, Sec. 3.5
@@ -140,7 +140,7 @@ def test_glucose_r2_keeps_glucose_safe_with_lower_peak(glucose_run):
 def test_glucose_r2_bolus_after_each_meal(glucose_run, glucose_case):
     # thesis Sec. 3.6: "With r = 2, the controller accurately generates a peak of insulin -i.e.
     # an insulin bolus- at the same instant when a meal is detected"
-    from dobsym.examples.glucose import GLUCOSE_MEALS
+    from dobsym.examples.glucose_study import GLUCOSE_MEALS
 
     res = glucose_run.results["dobc_r2"]
     basal = float(glucose_case.u_op[0])

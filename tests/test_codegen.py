@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 import dobsym
 from dobsym import codegen, verify
-from dobsym.examples.glucose import GLUCOSE_MEALS, meal_appearance
+from dobsym.examples.glucose_study import GLUCOSE_MEALS, meal_appearance
 from dobsym.observer import ESO
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,

@@ -15,7 +15,7 @@ import scipy.linalg
 import dobsym
 from dobsym.cli import main
 from dobsym.design_schema import ModelFileError, load_design_file, parse_design
-from dobsym.examples.delayed_oscillator import SEC54_L
+from dobsym.examples.delayed_oscillator_study import SEC54_L
 from dobsym.model import DisturbedModel
 from dobsym.observer import ESO
 

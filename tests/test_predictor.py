@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 import dobsym
 from dobsym import ControlHistory, DisturbedModel
-from dobsym.examples.delayed_oscillator import (
+from dobsym.examples.delayed_oscillator_study import (
     SEC54_L,
     THESIS_TABLE_5_2,
     THESIS_TABLE_5_3,
@@ -402,7 +402,7 @@ def test_sanz_w_bar_is_the_taylor_prediction():
 
 
 # --- must show: Tables 5.2-5.3 ------------------------------------------------------------------
-# Findings (Sec. 5.4 set-up, see dobsym.examples.delayed_oscillator.predictor_study):
+# Findings (Sec. 5.4 set-up, see dobsym.examples.delayed_oscillator_study.predictor_study):
 # * window: t + Dt in [Dt, 15] for both tables (Table 5.2's "[Dt, inf)" reproduces with 15 s);
 # * integration: plant, disturbance generator and ESO are propagated exactly (matrix
 #   exponential on a 5 ms grid), the ESO (5.14a) in continuous time, u through the 0.05 s ZOH;

@@ -12,7 +12,7 @@ import scipy.linalg
 
 import dobsym
 from dobsym import codegen, verify
-from dobsym.examples.delayed_oscillator import SEC54_L
+from dobsym.examples.delayed_oscillator_study import SEC54_L
 from dobsym.observer import ESO
 
 TS = 0.05  # thesis Sec. 5.4: ZOH of period 0.05 s

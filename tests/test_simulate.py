@@ -115,7 +115,7 @@ def test_continuous_controller_matches_matrix_exponential():
 
 
 def test_result_shapes_and_frozen(maglev_case):
-    from dobsym.examples.maglev import controllers
+    from dobsym.examples.maglev_study import controllers
 
     ctl = controllers(maglev_case)["dobc_r2"]
     res = simulate(maglev_case, ctl, t_final=0.05, exogenous=0.1)
@@ -149,7 +149,7 @@ def test_saturation_feeds_the_applied_input_to_the_observer(glucose_case):
     # thesis Sec. 3.6: u_I >= 0, i.e. u >= -u_I(0). (a) the controller knows the limit: the
     # applied input never goes below it and the ESO (FOH) is fed the applied input; (b) the
     # same limit only at the actuator: the ESO is fed the unsaturated command.
-    from dobsym.examples.glucose import controllers, meal_appearance
+    from dobsym.examples.glucose_study import controllers, meal_appearance
 
     lim = -glucose_case.u_op
     ctl_a = controllers(glucose_case)["dobc_r2"]
@@ -185,7 +185,7 @@ def test_saturation_feeds_the_applied_input_to_the_observer(glucose_case):
 
 
 def test_custom_measure_output_and_operating_point(maglev_case):
-    from dobsym.examples.maglev import controllers
+    from dobsym.examples.maglev_study import controllers
 
     ctl = controllers(maglev_case)["dobc_r2"]
     xop = np.array(maglev_case.x_op)
@@ -213,7 +213,7 @@ def test_plot_draws_three_panels_and_overlays():
 def test_divergence_maglev_without_control(maglev_case):
     # The open-loop MAGLEV is unstable (eig 7.07 +- 16.7j): with K = 0 the magnet hits the rail
     # or drops; the run stops at the bound with a message, not a wall of NaNs.
-    from dobsym.examples.maglev import observer_gain
+    from dobsym.examples.maglev_study import observer_gain
 
     eso = ESO(maglev_case.model, 2)
     ctl = dobsym.controller(np.zeros((1, 12)), eso, observer_gain(eso), Ts=1e-3)
@@ -248,7 +248,7 @@ def test_divergence_integrator_failure_is_reported():
 
 
 def test_bad_inputs(maglev_case):
-    from dobsym.examples.maglev import controllers
+    from dobsym.examples.maglev_study import controllers
 
     ctl = controllers(maglev_case)["dobc_r2"]
     cont = controllers(maglev_case, Ts=None)["dobc_r2"]
@@ -351,7 +351,7 @@ def test_compiled_loop_matches_virtual_machine(tmp_path, monkeypatch, Ts, delay,
 @needs_gcc
 def test_compiled_loop_maglev_stops_on_divergence(maglev_case):
     # the nonlinear plant, compiled: same trajectory, and the bound stop still works
-    from dobsym.examples.maglev import controllers
+    from dobsym.examples.maglev_study import controllers
 
     ctl = controllers(maglev_case)["dobc_r2"]
     kw = {"t_final": 0.3, "exogenous": 0.1, "integrator": "rk", "substeps": 2}

@@ -19,7 +19,7 @@ from dobsym import stability as stab
 from dobsym.errors import ArgumentTypeError, OptionError
 from dobsym.stability import _problem
 
-cs = importlib.import_module("dobsym.examples.coupled_scalar")
+cs = importlib.import_module("dobsym.examples.coupled_scalar_study")
 
 L_SEC44 = [[41.0], [400.0]]  # thesis Sec. 4.4.1
 THRESHOLD = 10.17  # thesis Sec. 4.4.2: unstable for beta >= 10.17

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import importlib
-
-glucose = importlib.import_module("dobsym.examples.glucose")
-maglev = importlib.import_module("dobsym.examples.maglev")
+from dobsym.examples import glucose_study as glucose
+from dobsym.examples import maglev_study as maglev
 
 
 def test_maglev_legend_explains_the_columns():

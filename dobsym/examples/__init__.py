@@ -6,10 +6,10 @@ and the nonlinear plant as CasADi Functions with its operating point.
 """
 
 from ._base import CaseStudy
-from .coupled_scalar import coupled_scalar
-from .delayed_oscillator import delayed_oscillator
-from .glucose import GLUCOSE_MEALS, GLUCOSE_PARAMS, glucose, meal_appearance
-from .maglev import MAGLEV_PARAMS, maglev
+from .coupled_scalar_study import coupled_scalar
+from .delayed_oscillator_study import delayed_oscillator
+from .glucose_study import GLUCOSE_MEALS, GLUCOSE_PARAMS, glucose, meal_appearance
+from .maglev_study import MAGLEV_PARAMS, maglev
 
 __all__ = [
     "CaseStudy",

@@ -352,7 +352,7 @@ def _run_loop(predict: Callable[[str, int, ControlHistory], np.ndarray], loop: s
 
 def _table_text(title: str, key: str, rows: list[dict], thesis: tuple[dict, ...]) -> str:
     """A Markdown table of dobsym's errors beside the thesis' (printed as in the thesis)."""
-    from .maglev import markdown_table
+    from .maglev_study import markdown_table
 
     cells = [[f"{row[key]:g}", *[f"{row[p]:.4g} / {ref[p]:g}" for p in PREDICTORS]]
              for row, ref in zip(rows, thesis, strict=True)]

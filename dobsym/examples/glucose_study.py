@@ -347,7 +347,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     ``fig_3_6_glucose.png`` (with Fig. 3.5 on top), ``fig_3_6_r2_without_limit.png``,
     ``glucose_metrics.md`` and ``glucose_metrics.json``; returns the Markdown table.
     """
-    from .maglev import markdown_table
+    from .maglev_study import markdown_table
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
