@@ -48,9 +48,9 @@ from ._validation import (
     check_instance,
     check_positive,
 )
-from .errors import ModelError
+from .errors import ModelError, OptionError
 from .model import DisturbedModel
-from .observer import ESO, DiscreteObserver, _check_gain
+from .observer import ESO, DiscreteObserver, ObserverGain, _check_gain
 from .predictor import DOBP
 
 __all__ = ["Controller", "Description", "PredictorController", "SampledController",
@@ -127,19 +127,20 @@ class Controller(SampledController):
     def describe(self) -> Description:
         """The step in words, for the generated C's header and README."""
         d = self.sampled_parts("describe")[1]
-        r, Ts, meth = self.eso.r, f"{d.Ts:.17g}", d.method.upper()
+        r, Ts = self.eso.r, f"{d.Ts:.17g}"
+        hold, disc = self.observer_text()
         return Description(
             title="ESO + DOBC controller",
             summary=(
                 f"Controller: high-order ESO (3.17a) with r = {r}, sampled at Ts = {Ts} "
-                f"({meth} hold on y),",
+                f"({hold}),",
                 "and the DOBC law u = clamp(K eta_hat, u_min, u_max) (3.17b), K = [Kx, Kv Phi] "
                 "(Thm 3.3.1).",
             ),
             steps=(
                 "1. estimate  `eta_hat = eta + Gamma_u u_prev + Gamma_2 y_k`  (high-order ESO "
                 "(3.17a),",
-                f"   exact {meth} discretization; `eta_hat = [x_hat; w_hat; w_hat'; ...]`, "
+                f"   {disc}; `eta_hat = [x_hat; w_hat; w_hat'; ...]`, "
                 f"r = {r}),",
                 "2. control   `u_k = clamp(K eta_hat, u_min, u_max)`  (DOBC law (3.17b), "
                 "`K = [Kx, Kv Phi]`),",
@@ -152,8 +153,8 @@ class Controller(SampledController):
 
     def with_gain(self, K: ArrayLike) -> Controller:
         """The same controller (observer, sampling, limits) with the feedback gain ``K``."""
-        return controller(K, self.eso, self.L, Ts=self.Ts, method=self.method,
-                          u_min=self.u_min, u_max=self.u_max)
+        return controller(K, self.eso, self.gain(), Ts=self.Ts, method=self.method,
+                          u_min=self.u_min, u_max=self.u_max, certify=False)
 
     def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
                        eps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -170,9 +171,10 @@ def controller(
     L: ArrayLike,
     *,
     Ts: float | None = None,
-    method: str = "zoh",
+    method: str | None = None,
     u_min: ArrayLike | None = None,
     u_max: ArrayLike | None = None,
+    certify: bool = True,
 ) -> Controller:
     """Combine the ESO (3.17a) with gain ``L`` and the DOBC law (3.17b) into one controller.
 
@@ -183,14 +185,33 @@ def controller(
         gain K itself.
     eso : ESO
     L : array_like (l, p) or ObserverGain
-        Observer gain.
+        Observer gain: continuous (discretized exactly at ``Ts``), or a discrete ESO gain
+        (``ESO.place(..., Ts=)``, ``ESO.kalman(..., Ts=)``, ``lmi_observer_gain(..., Ts=)``),
+        which brings its own Ts and form.
     Ts : float, optional
-        Sample time of a sampled-data controller; None for continuous time.
-    method : {"zoh", "foh"}
-        Hold assumed on the measurements between samples (u is always held, ZOH).
+        Sample time of a sampled-data controller; None for continuous time. Taken from a
+        discrete gain ``L`` or a sampled-data ``design`` when omitted (all given must agree).
+    method : {"zoh", "foh"}, optional
+        Hold assumed on the measurements between samples for a continuous gain (default
+        ``"zoh"``; u is always held, ZOH). For a discrete gain, its form (``"current"`` or
+        ``"predictor"``), which ``method`` may only repeat.
     u_min, u_max : array_like (m,), optional
         Actuator limits in model coordinates. The law is clamped and the observer is fed the
         clamped (applied) input.
+    certify : bool
+        A sampled controller certifies the sampled loop of the design model (plant with its
+        input held, observer, law; limits inactive): :class:`~dobsym.DesignError` naming the
+        spectral radius and the slowest mode when it is >= 1. ``False`` is the experts'
+        opt-out (the radius stays available as ``spectral_radius``).
+
+    Raises
+    ------
+    ModelError
+        Gains of the wrong shape, a DOBC that does not match the ESO, bad limits.
+    OptionError
+        A bad ``method``, or Ts / method that contradict the gain's or the design's.
+    DesignError
+        An unstable sampled loop (with ``certify``), non-finite designed matrices.
     """
     check_instance("eso", eso, ESO)
     l, m, p = eso.l, eso.m, eso.p
@@ -207,16 +228,14 @@ def controller(
                       cols_label=f"l = {l}", vector="row")
         dob = None
     L_ = _check_gain(eso, L)
-    check_choice("method", method, ("zoh", "foh"))
+    T, meth = _sampling(dob.Ts if dob is not None else None, L, Ts, method)
     lo, hi = limits(u_min, u_max, m)
     eta = ca.SX.sym("eta", l)
     output = ca.Function("dobc_output", [eta], [clamp(ca.mtimes(ca.DM(K), eta), lo, hi)],
                          ["eta_hat"], ["u"])
     disc = step = estimate = law = None
-    T = None
-    if Ts is not None:
-        T = check_positive("Ts", Ts)
-        disc = eso.discretize(L_, T, method=method)
+    if T is not None:
+        disc = eso.discretize(L if isinstance(L, ObserverGain) else L_, T, method=meth)
         obs = disc.step_function()
         y = ca.SX.sym("y", p)
         u_prev = ca.SX.sym("u_prev", m)
@@ -229,11 +248,36 @@ def controller(
         law = ca.Function("dobc_law", args, [u_raw], names, ["u_raw"])
     for a in (K, L_):
         a.flags.writeable = False
-    return Controller(
-        design=dob, eso=eso, L=L_, K=K, Ts=T, method=method, u_min=lo, u_max=hi,
+    ctrl = Controller(
+        design=dob, eso=eso, L=L_, K=K, Ts=T, method=meth, u_min=lo, u_max=hi,
         discrete=disc, step=step, estimate=estimate, law=law, rhs=eso.rhs_function(L_),
         output=output,
     )
+    if T is not None and certify:
+        ctrl.certify()
+    return ctrl
+
+
+def _sampling(design_Ts: float | None, L: object, Ts: float | None,
+              method: str | None) -> tuple[float | None, str]:
+    """The controller's sample time and observer method: Ts given, or the one a sampled-data
+    design or a discrete ESO gain was made for (all given must agree); the method is the
+    gain's form for a discrete gain, else ``"zoh"``/``"foh"``."""
+    gain_Ts = L.Ts if isinstance(L, ObserverGain) else None
+    T = None if Ts is None else check_positive("Ts", Ts)
+    for what, v in (("the sampled-data design (design.Ts)", design_Ts),
+                    ("the discrete ESO gain (L.Ts)", gain_Ts)):
+        if v is None:
+            continue
+        if T is not None and abs(v - T) > 1e-12 * T:
+            raise OptionError(f"Ts = {T:g} differs from the sample time {v:g} of {what}")
+        T = v
+    if isinstance(L, ObserverGain) and L.form is not None:
+        if method is not None and method != L.form:
+            raise OptionError(f"method = {method!r} differs from the form {L.form!r} the "
+                              "discrete ESO gain was designed for")
+        return T, L.form
+    return T, check_choice("method", "zoh" if method is None else method, ("zoh", "foh"))
 
 
 # --- DOBP-based sampled controller for input-delay models (Sec. 5.3-5.4) -----------------------
@@ -348,7 +392,8 @@ class PredictorController(SampledController):
     def describe(self) -> Description:
         """The step in words, for the generated C's header and README."""
         d = self.discrete
-        r, Ts, meth = self.eso.r, f"{d.Ts:.17g}", d.method.upper()
+        r, Ts = self.eso.r, f"{d.Ts:.17g}"
+        hold, disc = self.observer_text()
         dl, N, l, m = self.delay_samples, self.horizon_samples, self.eso.l, self.eso.m
         h, Dt = f"{self.predictor.delay:.17g}", f"{self.predictor.horizon:.17g}"
         z = self._z_text
@@ -356,7 +401,7 @@ class PredictorController(SampledController):
             title="ESO + DOBP predictor-based controller",
             summary=(
                 f"Controller for an input delay h = {h} ({dl} samples): high-order ESO (5.14a)",
-                f"with r = {r}, fed u(t - h), sampled at Ts = {Ts} ({meth} hold on y); the DOBP",
+                f"with r = {r}, fed u(t - h), sampled at Ts = {Ts} ({hold}); the DOBP",
                 "prediction (5.14b)/(5.16) x_hat(t_k + Dt) = Psi(Dt) eta_hat + sum_j Gamma_u,j",
                 f"u_(k-d+j), Dt = {Dt} ({N} samples, Thm 5.2.1), and the law",
                 f"u = clamp(K {z}, u_min, u_max) (5.19).",
@@ -366,7 +411,7 @@ class PredictorController(SampledController):
             steps=(
                 "1. estimate  `eta_hat = zeta + Gamma_u u_(k-1-d) + Gamma_2 y_k`  (high-order "
                 "ESO (5.14a)",
-                f"   fed the delayed input; exact {meth} discretization; "
+                f"   fed the delayed input; {disc}; "
                 f"`eta_hat = [x_hat; w_hat; w_hat'; ...]`, r = {r}),",
                 "2. predict   `x_hat(t_k + Dt) = Psi(Dt) eta_hat + sum_j Gamma_u,j u_(k-d+j)`, "
                 f"j = 0..{N - 1}",
@@ -425,8 +470,9 @@ class PredictorController(SampledController):
 
     def with_gain(self, K: ArrayLike) -> PredictorController:
         """The same controller (ESO, DOBP, sampling, limits) with the feedback gain ``K``."""
-        return predictor_controller(self.predictor, self.eso, self.L, K, Ts=self.Ts,
-                                    method=self.method, u_min=self.u_min, u_max=self.u_max)
+        return predictor_controller(self.predictor, self.eso, self.gain(), K, Ts=self.Ts,
+                                    method=self.method, u_min=self.u_min, u_max=self.u_max,
+                                    certify=False)
 
     def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
                        eps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -472,10 +518,11 @@ def predictor_controller(
     L: ArrayLike,
     K: ArrayLike,
     *,
-    Ts: float,
-    method: str = "zoh",
+    Ts: float | None = None,
+    method: str | None = None,
     u_min: ArrayLike | None = None,
     u_max: ArrayLike | None = None,
+    certify: bool = True,
 ) -> PredictorController:
     """Sampled ESO (5.14a) + DOBP (5.14b)/(5.16) + FSA law (5.19) for an input-delay model.
 
@@ -492,11 +539,18 @@ def predictor_controller(
         Feedback on x_hat(t + Dt) (FSA, 5.19: ``-[[45, 18]]`` in Sec. 5.4), or [Kx, Kw] on
         [x_hat(t + Dt); w_hat_r(t + Dt)] (a disturbance feedforward, see
         :class:`PredictorController`).
-    Ts : float
-        Sample time; the input delay h and the horizon Dt must be whole numbers of samples,
-        with Dt <= h (Dt > h would need planned inputs, footnote 1 of Thm 5.2.1).
-    method : {"zoh", "foh"}
-        Hold assumed on the measurements between samples (u is held, ZOH).
+    Ts : float, optional
+        Sample time (taken from a discrete ESO gain ``L`` when omitted); the input delay h
+        and the horizon Dt must be whole numbers of samples, with Dt <= h (Dt > h would need
+        planned inputs, footnote 1 of Thm 5.2.1). With a discrete ESO gain (the sampled DOBP)
+        the prediction (5.16) on the sample grid is exact: Psi(Dt) = first n rows of
+        Phi_a^N and the held inputs' integrals, fed the discrete ESO's estimate.
+    method : {"zoh", "foh"}, optional
+        Hold assumed on the measurements between samples for a continuous gain (default
+        ``"zoh"``; u is held, ZOH); for a discrete gain its form.
+    certify : bool
+        Refuse (DesignError, naming the radius) a controller whose sampled loop with the
+        delayed design model is unstable; False builds it anyway.
     u_min, u_max : array_like (m,), optional
         Actuator limits; the law is clamped and the clamped command enters the buffer.
 
@@ -517,8 +571,10 @@ def predictor_controller(
     _check_same_model(predictor, eso)
     l, m, n = eso.l, eso.m, eso.n
     L_ = _check_gain(eso, L)
-    check_choice("method", method, ("zoh", "foh"))
-    T = check_positive("Ts", Ts)
+    T, meth = _sampling(None, L, Ts, method)
+    if T is None:
+        raise OptionError("Ts must be given (or come with a discrete ESO gain): the DOBP "
+                          "controller is sampled")
     N, d = predictor._samples(T)  # the "inconsistent delay" check
     if N > d:
         raise ModelError(
@@ -533,14 +589,17 @@ def predictor_controller(
             f"([Kx, Kw] on [x_hat; w_hat_r](t + Dt)); got shape {K_.shape}"
         )
     lo, hi = limits(u_min, u_max, m)
-    disc = eso.discretize(L_, T, method=method)
+    disc = eso.discretize(L if isinstance(L, ObserverGain) else L_, T, method=meth)
     fns = _predictor_functions(predictor, eso, disc, K_, T, N, d, lo, hi)
     for a in (K_, L_):
         a.flags.writeable = False
-    return PredictorController(
-        predictor=predictor, eso=eso, L=L_, K=K_, Ts=T, method=method, u_min=lo, u_max=hi,
+    ctrl = PredictorController(
+        predictor=predictor, eso=eso, L=L_, K=K_, Ts=T, method=meth, u_min=lo, u_max=hi,
         delay_samples=d, horizon_samples=N, discrete=disc, **fns,
     )
+    if certify:
+        ctrl.certify()
+    return ctrl
 
 
 def _check_same_model(predictor: DOBP, eso: ESO) -> None:

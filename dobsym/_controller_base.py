@@ -22,7 +22,7 @@ from ._linalg import zoh
 from ._validation import as_array, as_vector, check_all_finite, check_instance, samples_of
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
-from .observer import ESO, DiscreteObserver
+from .observer import ESO, DiscreteObserver, ObserverGain
 
 __all__ = ["Description", "SampledController", "SampledLoop", "check_controller", "clamp",
            "limits"]
@@ -89,7 +89,8 @@ class SampledLoop:
     controller's carried state, the last D = max(d, 1) inputs, d the plant's input delay in
     samples) to its next value, the plant discretized exactly with its input held (ZOH).
     ``spectral_radius`` < 1: the loop is stable. ``slowest`` is the eigenvalue of largest
-    modulus.
+    modulus. ``plant_delay_samples`` is d when h = d Ts (-1 for a delay off the sample grid,
+    whose period is split, see :meth:`SampledController.sampled_loop`).
     """
 
     matrix: np.ndarray
@@ -219,14 +220,63 @@ class SampledController:
                                       "overflowed: rescale the model or shorten Ts")
 
     def sampled_loop(self) -> SampledLoop:
+        """The sampled loop of the design model with this controller's step (limits inactive),
+        computed once (see :meth:`_build_sampled_loop`)."""
+        cached = self.__dict__.get("_sampled_loop")
+        if cached is None:
+            cached = self._build_sampled_loop()
+            self.__dict__["_sampled_loop"] = cached  # a frozen dataclass: cache by hand
+        return cached
+
+    @property
+    def spectral_radius(self) -> float:
+        """Spectral radius of :meth:`sampled_loop` (< 1: the sampled loop is stable)."""
+        return self.sampled_loop().spectral_radius
+
+    def certify(self) -> None:
+        """DesignError naming the spectral radius and the slowest mode when the sampled loop of
+        the design model is not stable (``controller(..., certify=True)`` calls it)."""
+        loop = self.sampled_loop()
+        if not loop.stable:
+            z = loop.slowest
+            raise DesignError(
+                f"the sampled loop of the design model with this controller is unstable: "
+                f"spectral radius {loop.spectral_radius:.6g} >= 1 (slowest mode z = "
+                f"{z.real:.6g}{z.imag:+.6g}j at Ts = {self.Ts:g}); a continuous-time ESO gain "
+                "may be too fast for the sample rate: design the ESO in discrete time "
+                "(ESO.place(..., Ts=...), ESO.kalman(..., Ts=...), lmi_observer_gain(..., "
+                "Ts=...)), lower Ts or retune; certify=False builds it anyway")
+
+    def gain(self) -> np.ndarray | ObserverGain:
+        """The observer gain as given: L, or for a discrete ESO an :class:`ObserverGain` that
+        carries its Ts and form (so that a controller rebuilt from it is the same)."""
+        d = self.discrete
+        if d is None or d.method in ("zoh", "foh"):
+            return self.L
+        return ObserverGain(L=self.L, eigenvalues=np.linalg.eigvals(d.Phi), requested=None,
+                            method="given", Ts=d.Ts, form=d.method)
+
+    def observer_text(self) -> tuple[str, str]:
+        """(short, long) description of how the ESO is sampled, for generated docs."""
+        d = self.sampled_parts("observer_text")[1]
+        if d.method in ("zoh", "foh"):
+            meth = d.method.upper()
+            return f"{meth} hold on y", f"exact {meth} discretization"
+        form = "current-estimator" if d.method == "current" else "predictor"
+        return (f"discrete-time ESO, {form} form",
+                f"discrete-time ESO ({form} form) on the exactly discretized model")
+
+    def _build_sampled_loop(self) -> SampledLoop:
         """The sampled loop of the design model with this controller's step (limits inactive).
 
-        The plant (2.8)/(5.1) is discretized exactly with its input held over each period,
-        ``x_{k+1} = Ad x_k + Bd u_{k-d}`` (d the plant's input delay in samples; u_k itself
-        when d = 0), ``y_k = Cy x_k``, w = 0; the controller is linearized exactly (it is
-        linear before the clamp): ``eta_next`` from ``step``, ``u_k`` from ``law``. Its
-        spectral radius certifies the loop of the ESO, the law and (for a predictor) the DOBP
-        with the design model.
+        The plant (2.8)/(5.1) is discretized exactly with its input held over each period and
+        delayed by h = D Ts + f (0 <= f < Ts): over [t_k, t_k + Ts) it sees u_{k-D-1} until
+        t_k + f and u_{k-D} after, ``x_{k+1} = Ad x_k + e^{A (Ts - f)} B_f u_{k-D-1} +
+        B_{Ts-f} u_{k-D}`` (B_tau = int_0^tau e^{A s} ds Bu; u_k itself when the lag is 0),
+        ``y_k = Cy x_k``, w = 0; the controller is linearized exactly (it is linear before the
+        clamp): ``eta_next`` from ``step``, ``u_k`` from ``law``. Its spectral radius
+        certifies the loop of the ESO, the law and (for a predictor) the DOBP with the design
+        model.
         """
         step, _, Ts = self.sampled_parts("sampled_loop")
         law = self.law
@@ -235,40 +285,57 @@ class SampledController:
         model = self.model
         n, m, p, ns = model.n, model.m, model.p, self.state_size
         self.check_finite("sampled_loop")
-        d = self.plant_delay_samples()
-        D = max(d, 1)
         Fe, Fy, Fu = _linear_map(step, (ns, p, m))  # eta_next
         Ge, Gy, Gu = _linear_map(law, (ns, p, m))  # u before the clamp
-        Ad, Bd = zoh(model.A, model.Bu, Ts, what="the sampled plant of sampled_loop")
-        r0 = n + ns  # first row of the input register [u_{k-D}; ...; u_{k-1}]
+        Ad, inputs = self._held_plant(Ts)
         with np.errstate(over="ignore", invalid="ignore"):  # checked finite below
-            M = self._loop_matrix(n, r0, D, d, (Ad, Bd, model.Cy), (Fe, Fy, Fu),
-                                  (Ge, Gy, Gu))
+            M = self._loop_matrix(n, ns, (Ad, inputs, model.Cy), (Fe, Fy, Fu), (Ge, Gy, Gu))
         check_all_finite("sampled_loop", **{"sampled loop matrix": M})
         eigs = np.linalg.eigvals(M)
         k = int(np.argmax(np.abs(eigs)))
+        d = samples_of(model.delay, Ts)
         return SampledLoop(matrix=M, eigenvalues=eigs, spectral_radius=float(np.abs(eigs[k])),
-                           slowest=complex(eigs[k]), plant_delay_samples=d)
+                           slowest=complex(eigs[k]),
+                           plant_delay_samples=-1 if d is None else d)
+
+    def _held_plant(self, Ts: float) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+        """``Ad`` and the (lag j, B_j) with x_{k+1} = Ad x_k + sum_j B_j u_{k-j} (see
+        :meth:`_build_sampled_loop`)."""
+        A, Bu, h = self.model.A, self.model.Bu, self.model.delay
+        d = samples_of(h, Ts)
+        what = "the sampled plant of sampled_loop"
+        if d is not None:
+            Ad, Bd = zoh(A, Bu, Ts, what=what)
+            return Ad, [(d, Bd)]
+        D = int(np.floor(h / Ts))
+        f = h - D * Ts
+        Ad, B_rest = zoh(A, Bu, Ts - f, what=what)  # e^{A (Ts - f)}, B_{Ts - f}
+        Af, B_f = zoh(A, Bu, f, what=what)
+        return Ad @ Af, [(D + 1, Ad @ B_f), (D, B_rest)]
 
     @staticmethod
-    def _loop_matrix(n: int, r0: int, D: int, d: int, plant: tuple, eta_next: tuple,
+    def _loop_matrix(n: int, ns: int, plant: tuple, eta_next: tuple,
                      law: tuple) -> np.ndarray:
-        """The loop matrix of :meth:`sampled_loop` on [x; eta; u_{k-D}; ...; u_{k-1}]."""
-        (Ad, Bd, Cy), (Fe, Fy, Fu), (Ge, Gy, Gu) = plant, eta_next, law
-        m = Bd.shape[1]
-        size = r0 + D * m
-        last = np.zeros((m, D * m))  # picks u_{k-1} = u_prev out of the register
-        last[:, (D - 1) * m :] = np.eye(m)
+        """The loop matrix on [x; eta; u_{k-R}; ...; u_{k-1}], R = max(1, the largest lag)."""
+        (Ad, inputs, Cy), (Fe, Fy, Fu), (Ge, Gy, Gu) = plant, eta_next, law
+        m = inputs[0][1].shape[1]
+        R = max(1, max(j for j, _ in inputs))
+        r0 = n + ns  # first row of the input register
+        size = r0 + R * m
+        last = np.zeros((m, R * m))  # picks u_{k-1} = u_prev out of the register
+        last[:, (R - 1) * m :] = np.eye(m)
         M = np.zeros((size, size))
         U = np.zeros((m, size))  # u_k as a row block of the loop state
         U[:, :n], U[:, n:r0], U[:, r0:] = Gy @ Cy, Ge, Gu @ last
         M[:n, :n] = Ad
-        if d == 0:
-            M[:n] += Bd @ U
-        else:
-            M[:n, r0 : r0 + m] += Bd  # u_{k-d}: the oldest entry of the register
+        for j, Bj in inputs:
+            if j == 0:
+                M[:n] += Bj @ U
+            else:  # u_{k-j} sits at register slot R - j (oldest first)
+                c = r0 + (R - j) * m
+                M[:n, c : c + m] += Bj
         M[n:r0, :n], M[n:r0, n:r0], M[n:r0, r0:] = Fy @ Cy, Fe, Fu @ last
-        M[r0 : size - m, r0 + m :] = np.eye((D - 1) * m)  # the register shifts ...
+        M[r0 : size - m, r0 + m :] = np.eye((R - 1) * m)  # the register shifts ...
         M[size - m :] = U  # ... and takes u_k
         return M
 

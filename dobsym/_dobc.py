@@ -157,7 +157,24 @@ class DOBC:
         Relative Frobenius residual of (3.2) at S.
     convergence_bandwidth : float
         min |eig(Acl)|: the series behind Thm 3.3.1 converges for sinusoidal disturbances
-        slower than this (rad per time unit) and diverges above it.
+        slower than this (rad per time unit) and diverges above it. Sampled design:
+        min |log(eig(Acl))| / Ts, the same rate for the equivalent continuous-time modes.
+    Ts : float or None
+        None: the continuous-time design of Thm 3.3.1. A sample time: the sampled-data design
+        (:mod:`dobsym._dobc_sampled`) that minimizes the continuous cost (2.9) over inputs held
+        by a ZOH of period Ts — exactly optimal for w a polynomial of degree <= r. Then ``S``
+        solves the DARE of the discretized problem, ``Acl`` = Ad + Bd Kx is the discrete closed
+        loop, ``Kv`` = -(R_d + Bd' S Bd)^{-1} (m x m) and ``Phi`` the m x (r+1) q matrix with
+        ``Kv Phi`` = [K_w,0, ..., K_w,r] (no (3.12) form), and ``are_residual`` is the DARE's.
+
+    Notes
+    -----
+    The assumption behind r: the law (3.10) feeds forward the ESO's estimates of w, ..., w^(r);
+    it is the optimal approximation when w is smooth with a bounded (r+1)-th derivative
+    (bound (3.16)). A step disturbance has impulses as derivatives, so with r >= 1 the
+    estimated impulse is fed forward (a transient r = 0 does not have); a ramp, or any
+    polynomial of degree <= r, is rejected without a steady error only with r >= its degree.
+    ``dobsym design`` shows the step and ramp responses for r' = 0..r side by side.
     """
 
     model: DisturbedModel
@@ -173,6 +190,7 @@ class DOBC:
     K: np.ndarray
     are_residual: float
     convergence_bandwidth: float
+    Ts: float | None = None
     _lu: tuple = field(repr=False, compare=False, default=())
 
     def __repr__(self) -> str:
@@ -180,8 +198,9 @@ class DOBC:
             return np.array2string(a, precision=5, separator=", ", max_line_width=10**6)
 
         G = self.model
+        ts = "" if self.Ts is None else f"Ts={self.Ts:g}, "
         lines = [
-            f"DOBC(r={self.r}, gamma={self.gamma:g}, n={G.n}, m={G.m}, q={G.q}, "
+            f"DOBC(r={self.r}, {ts}gamma={self.gamma:g}, n={G.n}, m={G.m}, q={G.q}, "
             f"are_residual={self.are_residual:.2e}, "
             f"convergence_bandwidth={self.convergence_bandwidth:.4g},",
             f"  Kx={row(self.Kx)},",
@@ -211,8 +230,14 @@ class DOBC:
         u = ca.mtimes(ca.DM(self.Kx), x) + ca.mtimes(ca.DM(self.Kw_stacked), w)
         return ca.Function("dobc", [x, w], [u], ["x_hat", "w_r"], ["u"])
 
+    def _continuous_only(self, what: str) -> None:
+        if self.Ts is not None:
+            raise DesignError(f"{what} is the continuous-time bound (3.16) of Thm 3.3.1; this "
+                              f"is a sampled-data design (Ts = {self.Ts:g})")
+
     def mu(self) -> float:
         """mu = int_0^inf ||e^{Acl^T s} S Bw||_2 ds of (3.16) (computed once, then cached)."""
+        self._continuous_only("mu")
         return self._mu
 
     @functools.cached_property
@@ -250,6 +275,7 @@ class DOBC:
 
         ``mu * ||Kv (-Acl^T)^{-(r+1)}||_2 * eps``.
         """
+        self._continuous_only("truncation_bound")
         eps_f = check_positive("eps", eps, allow_zero=True)
         lu = self._lu
         X = self.Kv.T.copy()  # (n, m); apply (-Acl^T)^{-T (r+1)} from the right via transposes
@@ -266,6 +292,7 @@ def dobc(
     R: ArrayLike | None = None,
     *,
     r: int = 0,
+    Ts: float | None = None,
     disturbance_bandwidth: float | None = None,
 ) -> DOBC:
     """Design the optimal-approximating DOBC of Thm 3.3.1 (eqs. 3.2, 3.10, 3.12).
@@ -281,6 +308,11 @@ def dobc(
         when m = 1.
     r : int
         Truncation order (number of disturbance derivatives fed forward, minus one).
+    Ts : float, optional
+        Sample time of the controller that will apply u through a ZOH: the sampled-data
+        design (see :class:`DOBC`, ``Ts``): the gains minimize the continuous cost (2.9) over
+        held inputs, a DARE for Kx and a Stein equation for K_w,i on the exactly discretized
+        augmented model [x; w_r]; they tend to the continuous gains as Ts -> 0 (first order).
     disturbance_bandwidth : float, optional
         Declared bandwidth of the disturbance (rad per time unit). If it exceeds the design's
         ``convergence_bandwidth`` a :class:`RuntimeWarning` is issued: above that frequency the
@@ -316,6 +348,10 @@ def dobc(
     A, Bu, Bw, Cz = model.A, model.Bu, model.Bw, model.Cz
     check_stabilizable(A, Bu, what="(A, Bu)")
     check_detectable(A, Cz, what="(A, Cz)")
+    if Ts is not None:
+        design = _sampled_dobc(model, g, R_, r_, check_positive("Ts", Ts))
+        _warn_bandwidth(disturbance_bandwidth, design.convergence_bandwidth)
+        return design
 
     gR = g * R_
     S, Kv, are_res = _solve_are(A, Bu, Cz.T @ Cz, gR)
@@ -352,17 +388,42 @@ def dobc(
         convergence_bandwidth=bw,
         _lu=lu,
     )
-    if disturbance_bandwidth is not None:
-        dbw = check_positive("disturbance_bandwidth", disturbance_bandwidth, allow_zero=True)
-        if dbw > bw:
-            warnings.warn(
-                f"the declared disturbance bandwidth {dbw:.4g} rad/unit exceeds the DOBC's "
-                f"convergence bandwidth min|eig(Acl)| = {bw:.4g}: the series of Thm 3.3.1 "
-                "diverges there and a larger r makes the law worse; lower gamma or r",
-                RuntimeWarning,
-                stacklevel=2,
-            )
+    _warn_bandwidth(disturbance_bandwidth, bw)
     return design
+
+
+def _warn_bandwidth(disturbance_bandwidth: float | None, bw: float) -> None:
+    """RuntimeWarning (pointing at the caller of :func:`dobc`) when the declared disturbance
+    bandwidth exceeds the convergence bandwidth of the design."""
+    if disturbance_bandwidth is None:
+        return
+    dbw = check_positive("disturbance_bandwidth", disturbance_bandwidth, allow_zero=True)
+    if dbw > bw:
+        warnings.warn(
+            f"the declared disturbance bandwidth {dbw:.4g} rad/unit exceeds the DOBC's "
+            f"convergence bandwidth min|eig(Acl)| = {bw:.4g}: the series of Thm 3.3.1 "
+            "diverges there and a larger r makes the law worse; lower gamma or r",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+
+
+def _sampled_dobc(model: DisturbedModel, g: float, R_: np.ndarray, r: int, T: float) -> DOBC:
+    """The sampled-data DOBC (:func:`dobsym._dobc_sampled.sampled_gains`) as a :class:`DOBC`."""
+    from ._dobc_sampled import sampled_gains
+
+    sg = sampled_gains(model, g * R_, r, T)
+    q, m = model.q, model.m
+    Kw = tuple(np.array(sg.Kw[:, i * q : (i + 1) * q]) for i in range(r + 1))
+    Kv = -np.linalg.solve(sg.Rb, np.eye(m))
+    Phi = -sg.Rb @ sg.Kw
+    K = np.hstack([sg.Kx, sg.Kw])
+    eig = np.linalg.eigvals(sg.Acl)
+    bw = float(np.min(np.abs(np.log(eig)))) / T
+    for a in (R_, sg.S, sg.Kx, Kv, sg.Acl, Phi, K, *Kw):
+        a.flags.writeable = False
+    return DOBC(model=model, gamma=g, R=R_, r=r, S=sg.S, Kx=sg.Kx, Kv=Kv, Acl=sg.Acl, Phi=Phi,
+                Kw=Kw, K=K, are_residual=sg.dare_residual, convergence_bandwidth=bw, Ts=T)
 
 
 def _check_dobc_inputs(model: DisturbedModel, gamma: float, R: ArrayLike | None,

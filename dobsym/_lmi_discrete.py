@@ -29,7 +29,6 @@ Remark 3.1, with the scaled, re-checked machinery of :func:`dobsym.lmi_observer_
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -42,19 +41,7 @@ from .errors import ArgumentTypeError, DesignError, ModelError, OptionError
 from .lmi import Disk, LMIRegion, ObserverLMI, _fail, _parts, _Problem, _search_delta, _Solved
 from .observer import ESO
 
-__all__ = ["SampledObserverLMI", "lmi_observer_gain_sampled"]
-
-
-@dataclass(frozen=True, eq=False, kw_only=True)
-class SampledObserverLMI(ObserverLMI):
-    """A sampled ESO gain from the discrete Lemma 3.4.1 and its certificate (see the module
-    docstring): an :class:`~dobsym.ObserverLMI` whose ``eigenvalues`` are those of the discrete
-    error matrix (z-plane), with the sample time ``Ts`` and the observer ``form``; ``delta`` is
-    per time unit and ``bound`` is the ball (3.21) for ``||omega_k|| <= eps``."""
-
-    Ts: float
-    form: str
-
+__all__ = ["lmi_observer_gain_sampled"]
 
 
 class _DiscreteProblem(_Problem):
@@ -162,7 +149,7 @@ class _DiscreteProblem(_Problem):
         return _Solved(a_s * self.rho / self.kappa**2, delta, Ps, Ys, status, margins,
                        self.T.copy())
 
-    def result_sampled(self, sol: _Solved, search: tuple, Ts: float) -> SampledObserverLMI:
+    def result_sampled(self, sol: _Solved, search: tuple, Ts: float) -> ObserverLMI:
         T, rho = sol.T, self.rho_of(sol.T)
         c = float(np.linalg.norm(self.Cd * T[None, :], 2))
         Tinv = 1.0 / T
@@ -172,7 +159,7 @@ class _DiscreteProblem(_Problem):
         eig = np.linalg.eigvals(self._F(L))
         for arr in (L, P, Y, T, eig):
             arr.flags.writeable = False
-        return SampledObserverLMI(
+        return ObserverLMI(
             L=L, eigenvalues=eig, requested=None, method="lmi", alpha=sol.alpha,
             delta=sol.delta, P=0.5 * (P + P.T), Y=Y, K=self.K, region=self.region,
             status=sol.status, margins=sol.margins, scaling=T, search=search, Ts=Ts,
@@ -224,7 +211,7 @@ def _scalings(eso: ESO, K: np.ndarray, region: LMIRegion, Ts: float,
 
 def lmi_observer_gain_sampled(eso: ESO, K: ArrayLike, region: LMIRegion, *, Ts: float,
                               form: str = "current",
-                              delta: float | None = None) -> SampledObserverLMI:
+                              delta: float | None = None) -> ObserverLMI:
     """Sampled ESO gain of the discrete Lemma 3.4.1 (see the module docstring).
 
     ``delta`` in (0, 1 / (2 Ts)) is the decay rate of V per time unit (given: one solve

@@ -117,12 +117,13 @@ def _observer_gain(spec: DesignSpec, eso: ESO,
 
 def _sampled_controller(spec: DesignSpec, design: DOBC, eso: ESO, L: np.ndarray,
                         pred: DOBP | None) -> SampledController:
+    # certified by _compute with the job's own message (naming the delay for a DOBP)
     if pred is None:
         return controller(design, eso, L, Ts=spec.Ts, method=spec.method, u_min=spec.u_min,
-                          u_max=spec.u_max)
+                          u_max=spec.u_max, certify=False)
     K = design.K if spec.law == "dobc" else design.Kx
     return predictor_controller(pred, eso, L, K, Ts=spec.Ts, method=spec.method,
-                                u_min=spec.u_min, u_max=spec.u_max)
+                                u_min=spec.u_min, u_max=spec.u_max, certify=False)
 
 
 def _compute(spec: DesignSpec) -> tuple[DOBC, ESO, np.ndarray, SampledController, np.ndarray,

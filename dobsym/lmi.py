@@ -493,7 +493,8 @@ def _initial_scalings(eso: ESO, K: np.ndarray, omega0: float) -> list[np.ndarray
 
 
 def lmi_observer_gain(
-    eso: ESO, K: ArrayLike, region: LMIRegion, *, delta: float | None = None
+    eso: ESO, K: ArrayLike, region: LMIRegion, *, delta: float | None = None,
+    Ts: float | None = None, form: str = "current",
 ) -> ObserverLMI:
     """ESO gain L of Lemma 3.4.1: maximize alpha subject to (3.20a)-(3.20c), L = P^{-1} Y.
 
@@ -510,6 +511,11 @@ def lmi_observer_gain(
     region : LMIRegion
         Where the observer eigenvalues must lie (:class:`Disk`, :class:`HalfPlane`,
         :class:`Sector` and their ``&``).
+    Ts, form : optional
+        With ``Ts``: the sampled ESO of that period and ``form`` (``"current"`` or
+        ``"predictor"``), by the discrete Lemma 3.4.1 of :mod:`dobsym._lmi_discrete` (delta-
+        operator LMIs, the same ball (3.21); ``region`` is then a region of the z-plane inside
+        the unit disk); the result carries ``Ts`` and ``form``.
     delta : float, optional
         The decay rate of (3.20a). Given: one LMI solve maximizing alpha. None: a bracketed
         1-D search over delta in (0, -lo), lo the leftmost real point of the region (which
@@ -563,6 +569,10 @@ def lmi_observer_gain(
     >>> bool(all(z in Disk(0, 40) for z in res.eigenvalues))
     True
     """
+    if Ts is not None:  # the discrete-time Lemma 3.4.1 (z-plane region)
+        from ._lmi_discrete import lmi_observer_gain_sampled
+
+        return lmi_observer_gain_sampled(eso, K, region, Ts=Ts, form=form, delta=delta)
     check_instance("eso", eso, ESO)
     if not isinstance(region, LMIRegion):
         raise ArgumentTypeError(f"region must be an LMIRegion (Disk, HalfPlane, Sector, ...); "

@@ -36,7 +36,7 @@ from ._placement import (
     _place_siso,
 )
 from ._validation import check_all_finite, check_instance, check_int
-from .errors import DesignError, ModelError
+from .errors import DesignError, ModelError, OptionError
 from .model import DisturbedModel
 
 __all__ = ["ESO", "DiscreteObserver", "ObserverGain"]
@@ -62,13 +62,24 @@ class ObserverGain:
     requested : ndarray (l,) or None
         The requested poles (read-only), or None when the design requests none (LMI).
     method : str
-        How L was designed: ``"full"``, ``"decoupled"``, ``"bandwidth"`` or ``"lmi"``.
+        How L was designed: ``"full"``, ``"decoupled"``, ``"bandwidth"``, ``"kalman"`` or
+        ``"lmi"``.
+    Ts : float or None
+        The time domain of the gain: None for a continuous-time ESO (3.17a) (eigenvalues in
+        the s-plane), the sample time for a discrete-time ESO designed on the exactly
+        discretized augmented model (eigenvalues of its error matrix, z-plane).
+    form : str or None
+        For a discrete gain, ``"predictor"`` (L = Lp, error matrix Phi_a - Lp C) or
+        ``"current"`` (the current estimator, L = Lc, error matrix (I - Lc C) Phi_a); see
+        :mod:`dobsym._discrete_eso`. :func:`dobsym.controller` takes Ts and the form from it.
     """
 
     L: np.ndarray
     eigenvalues: np.ndarray
     requested: np.ndarray | None
     method: str
+    Ts: float | None = None
+    form: str | None = None
 
     @property
     def mismatch(self) -> float | None:
@@ -183,8 +194,18 @@ class ESO:
 
     # --- gains ------------------------------------------------------------------------------
 
-    def place(self, poles: ArrayLike, *, structure: Structure = "full") -> ObserverGain:
+    def place(self, poles: ArrayLike, *, structure: Structure = "full",
+              Ts: float | None = None, domain: Literal["s", "z"] = "s",
+              form: Literal["predictor", "current"] = "current") -> ObserverGain:
         """Observer gain L (l x p) placing eig(A_bar - L C_bar) of (3.19) at ``poles``.
+
+        With ``Ts`` the gain is that of the *discrete-time* ESO designed on the exactly
+        discretized augmented model (:mod:`dobsym._discrete_eso`): ``domain="s"`` maps the
+        s-plane ``poles`` by z = exp(lambda Ts), ``domain="z"`` takes z-plane poles; the
+        eigenvalues of the error matrix of ``form`` (``"current"``: the current estimator,
+        whose estimate for u_k already includes y_k; ``"predictor"``) are placed there, MIMO
+        (``structure="full"``). The result carries ``Ts`` and ``form``, and
+        :func:`dobsym.controller` uses them.
 
         Parameters
         ----------
@@ -243,6 +264,11 @@ class ESO:
         from ._validation import check_choice
 
         check_choice("structure", structure, ("full", "decoupled"))
+        check_choice("domain", domain, ("s", "z"))
+        if Ts is not None:
+            return self._place_sampled(poles, structure, Ts, domain, form)
+        if domain != "s":
+            raise OptionError("domain='z' places z-plane poles of a discrete ESO: give Ts")
         if structure == "decoupled":
             sizes, _ = _decoupled_channels(self)
             if _is_nested(poles):
@@ -258,6 +284,51 @@ class ESO:
                          how="the single-output (Ackermann) placement")
         return _gain(self, _place_mimo(self.A, self.C, lam), lam, "full",
                      how="the Yang-Tits placement")
+
+    def _place_sampled(self, poles: ArrayLike, structure: str, Ts: float, domain: str,
+                       form: str) -> ObserverGain:
+        from ._discrete_eso import place_sampled
+
+        if structure != "full":
+            raise DesignError(
+                "structure='decoupled' is a continuous-time construction (it shapes A_bar - "
+                "L C_bar chain by chain); e^{A_bar Ts} couples the chains, so a discrete ESO is "
+                "placed with structure='full' (or design the decoupled gain in continuous "
+                "time and let controller(..., Ts=) discretize it)")
+        L, matched, requested = place_sampled(self, poles, Ts, domain=domain, form=form)
+        return ObserverGain(L=L, eigenvalues=matched, requested=requested, method="full",
+                            Ts=float(Ts), form=form)
+
+    def kalman(self, Q_w: ArrayLike, R_v: ArrayLike, *, Ts: float | None = None,
+               Q_x: ArrayLike | None = None,
+               form: Literal["predictor", "current"] = "current") -> ObserverGain:
+        """The steady-state Kalman ESO: the gain that trades estimation speed against noise.
+
+        The augmented model (3.18) driven by white noise w^{(r+1)} of intensity ``Q_w``
+        (q x q) at the end of the disturbance chain (and, optionally, ``Q_x`` (n x n) on the
+        states), measured with noise ``R_v`` (p x p; the intensity in continuous time, the
+        covariance of the samples in discrete time). Continuous (``Ts=None``): the filter ARE
+        ``A P + P A' - P C' R_v^{-1} C P + G Q G' = 0``, ``L = P C' R_v^{-1}``. Sampled: the
+        noise intensity discretized exactly (Van Loan) and the DARE on the exactly discretized
+        model, ``Lc = P C' (C P C' + R_v)^{-1}`` (``form="current"``) or ``Lp = Phi_a Lc``
+        (``"predictor"``). A larger Q_w / R_v gives a faster, noisier observer.
+
+        Raises
+        ------
+        ModelError
+            Q_w, R_v or Q_x of the wrong shape or not finite.
+        DesignError
+            R_v not positive definite, Q not positive semidefinite, or no stabilizing
+            solution (the noise does not reach an unstable or marginal mode: add Q_x).
+        """
+        from ._discrete_eso import kalman_gain
+
+        L, eig = kalman_gain(self, Q_w, R_v, Ts=Ts, Q_x=Q_x, form=form)
+        for a in (L, eig):
+            a.flags.writeable = False
+        return ObserverGain(L=L, eigenvalues=eig, requested=None, method="kalman",
+                            Ts=None if Ts is None else float(Ts),
+                            form=None if Ts is None else form)
 
     def bandwidth(self, omega_o: float) -> ObserverGain:
         """Gain L with every observer pole at ``-omega_o``: the ESO bandwidth parametrization.
@@ -341,14 +412,22 @@ class ESO:
 
     # --- discretization and CasADi ----------------------------------------------------------
 
-    def discretize(self, L: ArrayLike | ObserverGain, Ts: float, *,
-                   method: str = "zoh") -> DiscreteObserver:
-        """Exact sampled observer of (3.17a) by block-matrix exponentials (Van Loan): see
-        :class:`DiscreteObserver` (``"zoh"`` or ``"foh"`` hold on y, ZOH on u).
+    def discretize(self, L: ArrayLike | ObserverGain, Ts: float | None = None, *,
+                   method: str | None = None) -> DiscreteObserver:
+        """The sampled observer of gain ``L``: see :class:`DiscreteObserver`.
 
-        ``L`` is an (l x p) array or an :class:`ObserverGain`.
+        A continuous gain (an array, or an :class:`ObserverGain` with ``Ts=None``) is
+        discretized exactly by block-matrix exponentials (Van Loan), with ``method`` the hold
+        on y, ``"zoh"`` (default) or ``"foh"`` (u is held). A discrete gain (``L.Ts`` set,
+        from ``place(..., Ts=)``, ``kalman(..., Ts=)`` or the sampled LMI) is realised as it
+        was designed: ``Ts`` and ``method`` may be omitted, or must equal ``L.Ts`` and
+        ``L.form``.
         """
-        return _discretize(self, L, Ts, method)
+        if isinstance(L, ObserverGain) and L.Ts is not None:
+            return _sampled_realisation(self, L, Ts, method)
+        if Ts is None:
+            raise OptionError("Ts must be given to discretize a continuous-time ESO gain")
+        return _discretize(self, L, Ts, "zoh" if method is None else method)
 
     def rhs_function(self, L: ArrayLike | ObserverGain) -> ca.Function:
         """CasADi Function ``eso_rhs: (eta_hat, y, u) -> eta_hat_dot`` of (3.17a) for the gain
@@ -483,6 +562,27 @@ def _discretize(eso: ESO, L: ArrayLike | ObserverGain, Ts: float,
     for a in (L_, Phi, Gu, Gamma_1, Gamma_2):
         a.flags.writeable = False
     return DiscreteObserver(eso, L_, T, method, Phi, Gu, Gamma_1, Gamma_2)
+
+
+def _sampled_realisation(eso: ESO, L: ObserverGain, Ts: float | None,
+                         method: str | None) -> DiscreteObserver:
+    """The :class:`DiscreteObserver` of a discrete ESO gain (``L.Ts`` set)."""
+    from ._discrete_eso import discrete_realisation
+
+    T, form = float(L.Ts), str(L.form)  # type: ignore[arg-type]  # set for a sampled gain
+    if Ts is not None and abs(float(Ts) - T) > 1e-12 * T:
+        raise OptionError(f"Ts = {Ts!r} differs from the sample time {T:g} the discrete ESO "
+                          "gain was designed for")
+    if method is not None and method != form:
+        raise OptionError(f"method = {method!r} differs from the form {form!r} of the discrete "
+                          "ESO gain (it was designed for that form)")
+    L_ = _check_gain(eso, L)
+    real = discrete_realisation(eso, L_, T, form)
+    check_all_finite("the discrete ESO", Phi=real.Phi, Gamma_u=real.Gamma_u)
+    for a in (L_, real.Phi, real.Gamma_u, real.Gamma_1, real.Gamma_2):
+        a.flags.writeable = False
+    return DiscreteObserver(eso, L_, T, form, real.Phi, real.Gamma_u, real.Gamma_1,
+                            real.Gamma_2)
 
 
 def _gain(eso: ESO, L: np.ndarray, lam: np.ndarray, method: str, *,

@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike
 from ._dobc import DOBC
 from ._linalg import hold_integrals
 from ._validation import as_vector, check_instance
-from .errors import ModelError
+from .errors import DesignError, ModelError
 
 __all__ = [
     "PreviewControl",
@@ -196,7 +196,7 @@ class _Kernel:
 
 def default_horizon(design: DOBC, *, tol: float = _HORIZON_TOL) -> float:
     """Horizon H of (3.9) beyond which ``||e^{Acl^T H}||_2 <= tol`` (Sec. 3.2, footnote)."""
-    check_instance("design", design, DOBC)
+    _check_design(design)
     F = design.Acl.T
     decay = float(np.min(-np.real(np.linalg.eigvals(F))))
     H = 10.0 / decay
@@ -295,7 +295,11 @@ def _v_samples(kernel: _Kernel, sig: Signal, t: float, H: float) -> tuple[np.nda
 
 
 def _check_design(design: object) -> DOBC:
-    return check_instance("design", design, DOBC, what="DOBC (from dobsym.dobc)")
+    d: DOBC = check_instance("design", design, DOBC, what="DOBC (from dobsym.dobc)")
+    if d.Ts is not None:
+        raise DesignError(f"design is a sampled-data DOBC (Ts = {d.Ts:g}); the preview law "
+                          "(3.9) is the continuous-time optimum: design with Ts=None")
+    return d
 
 
 def _check_horizon(design: DOBC, horizon: float | None) -> float:

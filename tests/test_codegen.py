@@ -248,7 +248,9 @@ def test_random_systems_agree_within_bound(seed, r, precision, tmp_path):
     poles = -1.0 - np.arange(eso.l) * 0.3
     L = scipy.signal.place_poles(eso.A.T, eso.C.T, poles).gain_matrix.T
     K = rng.normal(size=(1, eso.l))
-    ctrl = dobsym.controller(K, eso, L, Ts=0.05, u_min=-2.0, u_max=2.0)
+    # a random K: the loop may be unstable (the limits bound the trace); certify=False is
+    # the opt-out of the sampled-loop certificate (issue 13), the round-off is what is tested
+    ctrl = dobsym.controller(K, eso, L, Ts=0.05, u_min=-2.0, u_max=2.0, certify=False)
     trace = verify.record_trace(ctrl, 200, x0=rng.normal(size=n))
     v = dobsym.verify_c(ctrl, tmp_path / f"s{seed}{r}{precision}", trace=trace,
                         precision=precision, name="rnd")

@@ -303,8 +303,10 @@ def _osc_controller(method, law):
     des = dobsym.dobc(model, 0.1, np.eye(1), r=OSC_R)
     eso = ESO(model, OSC_R)
     K = des.K if law == "dobc" else des.Kx
+    # ZOH: unstable by design (the radius test compares both sides of 1): no certificate
     return dobsym.predictor_controller(dobsym.dobp(model, OSC_H, r=OSC_R), eso,
-                                       eso.bandwidth(3.0), K, Ts=OSC_TS, method=method)
+                                       eso.bandwidth(3.0), K, Ts=OSC_TS, method=method,
+                                       certify=False)
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="needs gcc and make")

@@ -43,7 +43,11 @@ def eso(case):
 
 @pytest.fixture(scope="module", params=["zoh", "foh"])
 def ctrl(request, pred, eso):
-    return dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, method=request.param)
+    # the printed continuous-time L of Sec. 5.4 diverges when sampled (see
+    # test_printed_continuous_gain_diverges_when_sampled): certify=False, the opt-out of the
+    # sampled-loop certificate (issue 13), lets these structural tests build it
+    return dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, method=request.param,
+                                       certify=False)
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +145,8 @@ def test_prediction_equals_dobp_on_the_same_data(ctrl, pred, eso):
 
 
 def test_limits_clamp_the_fsa_law(pred, eso):
-    c = dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, u_min=-0.2, u_max=0.3)
+    c = dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, u_min=-0.2, u_max=0.3,
+                                    certify=False)
     rng = np.random.default_rng(5)
     for _ in range(20):
         eta = rng.normal(size=c.state_size)
@@ -155,7 +160,8 @@ def test_disturbance_feedforward_on_the_predicted_estimate(pred, eso):
     # K with l columns acts on [x_hat(t + Dt); w_hat_r(t + Dt)], the disturbance estimate
     # carried Dt ahead by the ESO's own model (3.18): w^(i)(t + Dt) = sum_j Dt^j/j! w^(i+j)(t)
     Kw = np.array([[-1.0, -0.5, 0.1, 0.0]])
-    c = dobsym.predictor_controller(pred, eso, SEC54_L, np.hstack([K_FSA, Kw]), Ts=TS)
+    c = dobsym.predictor_controller(pred, eso, SEC54_L, np.hstack([K_FSA, Kw]), Ts=TS,
+                                    certify=False)
     rng = np.random.default_rng(6)
     eta = rng.normal(size=c.state_size)
     y, u_prev = rng.normal(size=2), rng.normal(size=1)
@@ -252,7 +258,7 @@ def test_generated_c_agrees_with_python_over_1000_steps(which, pred, eso, sample
         ctrl = sampled_ctrl
     else:
         ctrl = dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS,
-                                           method=which.split("_")[1])
+                                           method=which.split("_")[1], certify=False)
     # issue 12: the C never stores a state beyond STATE_MAX (4.3e302 for this step, the bound
     # under which its update cannot overflow); the diverging ZOH loop passes it after ~980
     # samples (1.9e305 at 1000), so that trace stops at 960
@@ -331,37 +337,40 @@ def test_generated_c_under_valgrind(sampled_ctrl, tmp_path):
 def test_delay_not_a_multiple_of_ts(case, eso):
     with pytest.raises(ValueError, match="inconsistent delay: the horizon Dt = 0.52"):
         dobsym.predictor_controller(dobsym.dobp(case.model, 0.52, r=R), eso, SEC54_L, K_FSA,
-                                    Ts=TS)
+                                    Ts=TS, certify=False)
     odd = dobsym.examples.delayed_oscillator(delay=0.53).model
     with pytest.raises(ValueError, match="inconsistent delay: the input delay h = 0.53"):
         dobsym.predictor_controller(dobsym.dobp(odd, 0.5, r=R), ESO(odd, R), SEC54_L, K_FSA,
-                                    Ts=TS)
+                                    Ts=TS, certify=False)
 
 
 def test_horizon_beyond_the_delay_needs_planned_inputs(case, eso):
     with pytest.raises(ValueError, match="planned inputs"):
         dobsym.predictor_controller(dobsym.dobp(case.model, 1.0, r=R), eso, SEC54_L, K_FSA,
-                                    Ts=TS)
+                                    Ts=TS, certify=False)
 
 
 def test_bad_gains_and_options(pred, eso, case):
     with pytest.raises(ValueError, match=r"K must have n = 2 columns .* or l = 6 columns"):
-        dobsym.predictor_controller(pred, eso, SEC54_L, np.ones((1, 3)), Ts=TS)
+        dobsym.predictor_controller(pred, eso, SEC54_L, np.ones((1, 3)), Ts=TS, certify=False)
     with pytest.raises(ValueError, match="K must have 1 rows"):
-        dobsym.predictor_controller(pred, eso, SEC54_L, np.ones((2, 2)), Ts=TS)
+        dobsym.predictor_controller(pred, eso, SEC54_L, np.ones((2, 2)), Ts=TS, certify=False)
     with pytest.raises(ValueError, match="L must have 6 rows"):
-        dobsym.predictor_controller(pred, eso, SEC54_L.T, K_FSA, Ts=TS)
+        dobsym.predictor_controller(pred, eso, SEC54_L.T, K_FSA, Ts=TS, certify=False)
     with pytest.raises(ValueError, match="method must be one of 'zoh', 'foh'"):
-        dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, method="tustin")
+        dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, method="tustin",
+                                    certify=False)
     with pytest.raises(ValueError, match="Ts must be finite and > 0"):
-        dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=0.0)
+        dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=0.0, certify=False)
     with pytest.raises(ValueError, match="u_min must not exceed u_max"):
-        dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, u_min=1.0, u_max=0.0)
+        dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, u_min=1.0, u_max=0.0,
+                                    certify=False)
     with pytest.raises(ValueError, match=r"the DOBP \(r = 2.*does not match the ESO \(r = 3"):
-        dobsym.predictor_controller(dobsym.dobp(case.model, H, r=2), eso, SEC54_L, K_FSA, Ts=TS)
+        dobsym.predictor_controller(dobsym.dobp(case.model, H, r=2), eso, SEC54_L, K_FSA, Ts=TS,
+                                    certify=False)
     with pytest.raises(TypeError, match="predictor must be a DOBP"):
-        dobsym.predictor_controller(eso, eso, SEC54_L, K_FSA, Ts=TS)
-    c = dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS)
+        dobsym.predictor_controller(eso, eso, SEC54_L, K_FSA, Ts=TS, certify=False)
+    c = dobsym.predictor_controller(pred, eso, SEC54_L, K_FSA, Ts=TS, certify=False)
     with pytest.raises(ValueError, match="u_history must have 11 rows"):
         c.initial_state(u_history=np.zeros((3, 1)))
     with pytest.raises(ValueError, match="either u_prev or u_history"):

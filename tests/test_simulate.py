@@ -33,7 +33,9 @@ def _loop(delay: float = 0.0, *, Ts: float | None = 0.1, u_min=None):
     design = dobsym.dobc(model, gamma=1.0, r=1)
     eso = ESO(model, 1)
     L = eso.place([-6, -7, -8, -9]).L
-    ctl = dobsym.controller(design, eso, L, Ts=Ts, u_min=u_min)
+    # the delay is not compensated: the loop may be unstable (the tests compare trajectories);
+    # certify=False is the opt-out of the sampled-loop certificate (issue 13)
+    ctl = dobsym.controller(design, eso, L, Ts=Ts, u_min=u_min, certify=False)
     return model, eso, L, ctl
 
 
@@ -216,7 +218,8 @@ def test_divergence_maglev_without_control(maglev_case):
     from dobsym.examples.maglev_study import observer_gain
 
     eso = ESO(maglev_case.model, 2)
-    ctl = dobsym.controller(np.zeros((1, 12)), eso, observer_gain(eso), Ts=1e-3)
+    ctl = dobsym.controller(np.zeros((1, 12)), eso, observer_gain(eso), Ts=1e-3,
+                            certify=False)  # no control: the loop is the unstable plant
     with pytest.raises(SimulationDiverged,
                        match=r"at t = [0-9.e-]+ s the state air gap = [0-9.e-]+ left its "
                              r"bound \[0.001, 0.05\]") as info:
@@ -240,7 +243,7 @@ def test_divergence_integrator_failure_is_reported():
     plant = ca.Function("blow", [x, u], [x**2 + 0 * u])
     model = dobsym.DisturbedModel([[0.0]], [[1.0]], [[1.0]])
     eso = ESO(model, 0)
-    ctl = dobsym.controller(np.zeros((1, 2)), eso, [[2.0], [1.0]], Ts=0.1)
+    ctl = dobsym.controller(np.zeros((1, 2)), eso, [[2.0], [1.0]], Ts=0.1, certify=False)
     with pytest.raises(SimulationDiverged, match="integrator failed in the period starting at "
                                                  r"t = 0.9 s") as info:
         simulate(plant, ctl, t_final=2.0, x0=[1.0])
@@ -360,7 +363,7 @@ def test_compiled_loop_maglev_stops_on_divergence(maglev_case):
     assert jit.diagnostics["compiled"]
     np.testing.assert_allclose(jit.x, vm.x, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(jit.eta_hat, vm.eta_hat, rtol=1e-12, atol=1e-14)
-    off = dobsym.controller(np.zeros_like(ctl.K), ctl.eso, ctl.L, Ts=ctl.Ts)
+    off = dobsym.controller(np.zeros_like(ctl.K), ctl.eso, ctl.L, Ts=ctl.Ts, certify=False)
     with pytest.raises(SimulationDiverged, match="the state x\\[2\\]") as info:
         simulate(maglev_case, off, t_final=2.0, exogenous=0.1, bounds={2: (0.001, 0.05)},
                  integrator="rk", substeps=2, compile=True)
