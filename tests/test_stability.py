@@ -586,7 +586,8 @@ def test_unstable_phi_c_is_infeasible_result(model, eso):
 def test_reproduce_writes_figure_and_table(tmp_path):
     text = cs.reproduce(tmp_path, progress=lambda f, m="": None)
     assert (tmp_path / "fig_4_3.png").stat().st_size > 10_000
-    assert (tmp_path / "stability_table.txt").read_text().strip() == text.strip()
+    md = (tmp_path / "stability_table.md").read_text()  # Markdown (issue 12), text block
+    assert md.split("```text\n", 1)[1].split("\n```", 1)[0].strip() == text.strip()
     assert "10.17" in text and "10.04" in text
     # E_0 of Table 4.1 from (4.11) as printed, beside the thesis' P_0, tau_0 and cond(P_0)
     assert "cond(P_0)" in text and "alpha 0.111" in text

@@ -333,8 +333,9 @@ def study_figure(st: StabilityStudy):
 
 
 def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = None) -> str:
-    """Reproduce Sec. 4.4.2 into ``out_dir``: ``fig_4_3.png``, ``stability_table.txt`` and
-    ``stability.json``; returns the text table (ours beside the thesis')."""
+    """Reproduce Sec. 4.4.2 into ``out_dir``: ``fig_4_3.png``, ``stability_table.md`` (the
+    printed table, as a Markdown text block) and ``stability.json``; returns the text table
+    (ours beside the thesis')."""
     import json
 
     out = Path(out_dir)
@@ -348,7 +349,8 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
 
     plt.close(fig)
     text = study_table(st)
-    (out / "stability_table.txt").write_text(text + "\n")
+    (out / "stability_table.md").write_text(
+        "# Sec. 4.4.2: Thm 4.2.1 on the coupled scalar system\n\n```text\n" + text + "\n```\n")
     c = st.table_certificate
     data = {
         "beta_lmi": st.beta_lmi, "delta_lmi": st.delta_lmi,
