@@ -105,49 +105,25 @@ class _DiscreteProblem(_Problem):
     def rho_of(self, T: np.ndarray) -> float:
         return self._rho(self.Ad * T[None, :] / T[:, None], self.Gw / T[:, None])
 
-    def _F(self, L: np.ndarray) -> np.ndarray:
+    def _error_matrix(self, L: np.ndarray) -> np.ndarray:
         return self.Ad - L @ self.Cd
 
-    def _verify(self, delta: float, status: str) -> _Solved | str:
-        from .lmi import _value
-
-        q = self.eso.q
-        P = _value(self.P)
-        Ps = 0.5 * (P + P.T)
-        Ys = np.asarray(self.Y.value)
-        As, Cs, Bs = _value(self.As), _value(self.Cs), _value(self.Bs)
-        try:
-            ch = np.linalg.cholesky(Ps)
-        except np.linalg.LinAlgError:
-            return "not_positive_definite"
-        PF = Ps @ As - Ys @ Cs
+    def _dissipation(self, Ps: np.ndarray, PF: np.ndarray, Bs: np.ndarray,
+                     delta: float) -> np.ndarray:
+        """The discrete (3.20a) of the module docstring, assembled (must be <= 0)."""
+        q = Bs.shape[1]
         H = (PF - Ps) / self.Ts
         h = math.sqrt(self.Ts)
-        La = np.block([[H + H.T + 2 * delta * Ps, Ps @ Bs, h * H.T],
-                       [Bs.T @ Ps, -np.eye(q), h * Bs.T @ Ps],
-                       [h * H, h * Ps @ Bs, -Ps]])
-        Lc = np.kron(self.N, Ps) + np.kron(self.M, PF) + np.kron(self.M.T, PF.T)
-        W = scipy.linalg.solve_triangular(ch, self.Ks.T, lower=True)
-        a_s = 1.0 / float(np.max(np.linalg.eigvalsh(W.T @ W)))
-        Ls = np.linalg.solve(Ps, Ys)
-        eig = np.linalg.eigvals(self._F(self.T[:, None] * Ls / self.c))
-        margins = {
-            "3.20a": float(np.max(np.linalg.eigvalsh(0.5 * (La + La.T)))),
-            "3.20b": float(np.min(np.linalg.eigvalsh(Ps - a_s * _value(self.G)))),
-            "3.20c": float(np.max(np.linalg.eigvalsh(0.5 * (Lc + Lc.T)))),
-            "P": float(np.min(np.linalg.eigvalsh(Ps))),
-            "region": float(min(self.region.margin(z) for z in eig)),
-        }
+        return np.block([[H + H.T + 2 * delta * Ps, Ps @ Bs, h * H.T],
+                         [Bs.T @ Ps, -np.eye(q), h * Bs.T @ Ps],
+                         [h * H, h * Ps @ Bs, -Ps]])
+
+    def _region_slack(self, Ps: np.ndarray) -> float:
         # (3.20a) must hold strictly as assembled: it is the bound. (3.20c) only implies the
         # region, which is checked on the eigenvalues themselves; at fast sampling the disk
         # LMI sits near its boundary (F ~ I), so a rounding-level violation relative to ||P||
         # is accepted there when the eigenvalues are verified inside.
-        scale = float(np.max(np.linalg.eigvalsh(Ps)))
-        if (margins["3.20a"] > 0 or margins["3.20c"] >= 1e-9 * scale
-                or margins["region"] <= 0):
-            return "not_verified"
-        return _Solved(a_s * self.rho / self.kappa**2, delta, Ps, Ys, status, margins,
-                       self.T.copy())
+        return 1e-9 * float(np.max(np.linalg.eigvalsh(Ps)))
 
     def result_sampled(self, sol: _Solved, search: tuple, Ts: float) -> ObserverLMI:
         T, rho = sol.T, self.rho_of(sol.T)
@@ -156,7 +132,7 @@ class _DiscreteProblem(_Problem):
         P = rho * (Tinv[:, None] * sol.Ps * Tinv[None, :])
         Y = rho * (Tinv[:, None] * sol.Ys) / c
         L = T[:, None] * np.linalg.solve(sol.Ps, sol.Ys) / c
-        eig = np.linalg.eigvals(self._F(L))
+        eig = np.linalg.eigvals(self._error_matrix(L))
         for arr in (L, P, Y, T, eig):
             arr.flags.writeable = False
         return ObserverLMI(

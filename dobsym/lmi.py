@@ -17,16 +17,16 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, NoReturn, cast
+from typing import cast
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
+from ._lmi_search import _fail, _initial_scalings, _search_delta, _value
 from ._validation import as_matrix, check_instance, check_positive
-from .errors import ArgumentTypeError, DesignError, ModelError, OptionError, SolverError
+from .errors import ArgumentTypeError, DesignError, ModelError, OptionError
 from .observer import ESO, ObserverGain
 
 __all__ = [
@@ -409,8 +409,21 @@ class _Problem:
             return status
         return self._verify(delta, status)
 
+    def _dissipation(self, Ps: np.ndarray, PA: np.ndarray, Bs: np.ndarray,
+                     delta: float) -> np.ndarray:
+        """(3.20a) assembled at a solution (scaled coordinates; must be <= 0)."""
+        q = Bs.shape[1]
+        return np.block([[PA + PA.T + 2 * delta * Ps, Ps @ Bs], [Bs.T @ Ps, -np.eye(q)]])
+
+    def _error_matrix(self, L: np.ndarray) -> np.ndarray:
+        """The error matrix whose eigenvalues must lie in the region: A_bar - L C_bar."""
+        return self.eso.A - L @ self.eso.C
+
+    def _region_slack(self, Ps: np.ndarray) -> float:
+        """How far (3.20c) may exceed 0 at a verified solution (0: strictly negative)."""
+        return 0.0
+
     def _verify(self, delta: float, status: str) -> _Solved | str:
-        q = self.eso.q
         P = _value(self.P)
         Ps = 0.5 * (P + P.T)
         Ys = np.asarray(self.Y.value)
@@ -420,21 +433,22 @@ class _Problem:
         except np.linalg.LinAlgError:
             return "not_positive_definite"
         PA = Ps @ As - Ys @ Cs
-        La = np.block([[PA + PA.T + 2 * delta * Ps, Ps @ Bs], [Bs.T @ Ps, -np.eye(q)]])
+        La = self._dissipation(Ps, PA, Bs, delta)
         Lc = np.kron(self.N, Ps) + np.kron(self.M, PA) + np.kron(self.M.T, PA.T)
         # certified alpha: P - a Ks^T Ks >= 0  <=>  a <= 1 / lambda_max(Ks P^-1 Ks^T)
         W = scipy.linalg.solve_triangular(ch, self.Ks.T, lower=True)
         a_s = 1.0 / float(np.max(np.linalg.eigvalsh(W.T @ W)))
         Ls = np.linalg.solve(Ps, Ys)
-        eig = np.linalg.eigvals(self.eso.A - (self.T[:, None] * Ls / self.c) @ self.eso.C)
+        eig = np.linalg.eigvals(self._error_matrix(self.T[:, None] * Ls / self.c))
         margins = {
-            "3.20a": float(np.max(np.linalg.eigvalsh(La))),
+            "3.20a": float(np.max(np.linalg.eigvalsh(0.5 * (La + La.T)))),
             "3.20b": float(np.min(np.linalg.eigvalsh(Ps - a_s * _value(self.G)))),
             "3.20c": float(np.max(np.linalg.eigvalsh(0.5 * (Lc + Lc.T)))),
             "P": float(np.min(np.linalg.eigvalsh(Ps))),
             "region": float(min(self.region.margin(z) for z in eig)),
         }
-        if margins["3.20a"] > 0 or margins["3.20c"] >= 0 or margins["region"] <= 0:
+        if (margins["3.20a"] > 0 or margins["3.20c"] >= self._region_slack(Ps)
+                or margins["region"] <= 0):
             return "not_verified"
         return _Solved(a_s * self.rho / self.kappa**2, delta, Ps, Ys, status, margins,
                        self.T.copy())
@@ -471,25 +485,6 @@ class _Problem:
         As = self.eso.A * T[None, :] / T[:, None]
         B0 = self.eso.Bw / T[:, None]
         return float(np.linalg.norm(As, 2) / np.linalg.norm(B0, 2) ** 2) or 1.0
-
-
-def _initial_scalings(eso: ESO, K: np.ndarray, omega0: float) -> list[np.ndarray]:
-    """Candidate diagonal similarities: equilibrate the Lyapunov matrix of a reference
-    observer (all poles at -omega0, :meth:`ESO.bandwidth`, unchecked: only a reference)
-    weighted by K^T K; then balancing of A_bar; then none."""
-    out = []
-    try:
-        F0 = eso.error_matrix(eso._bandwidth_gain(omega0)[0])
-        G = K.T @ K / np.linalg.norm(K, 2) ** 2 + 1e-6 * np.eye(eso.l)
-        P0 = scipy.linalg.solve_continuous_lyapunov(F0.T, -G)
-        d = np.diag(P0)
-        if np.all(np.isfinite(d)) and np.all(d > 0):
-            out.append(1.0 / np.sqrt(d))
-    except (DesignError, ValueError, np.linalg.LinAlgError):
-        pass
-    _, (s, _) = scipy.linalg.matrix_balance(eso.A, permute=False, separate=True)
-    out += [np.asarray(s, dtype=float), np.ones(eso.l)]
-    return [t / math.exp(float(np.mean(np.log(t)))) for t in out]
 
 
 def lmi_observer_gain(
@@ -625,74 +620,3 @@ def lmi_observer_gain(
 
     best = _search_delta(prob, attempt, scalings, float(-lo), statuses)  # lo is finite here
     return prob.result(best, tuple(search))
-
-
-def _search_delta(prob: _Problem, attempt: Callable[[float], _Solved | None],
-                  scalings: list[np.ndarray], dmax: float, statuses: list[str]) -> _Solved:
-    """The delta search of :func:`lmi_observer_gain` (Remark 3.1): maximize alpha delta over
-    delta in (0, dmax) on a geometric grid of 6 points, then by a bounded Brent search on
-    log(delta) between the neighbours of the best one; the best solve, refined once.
-
-    ``attempt(delta)`` solves (3.20) at the current scaling of ``prob`` (recording the try);
-    DesignError or SolverError (from the ``statuses`` of the failed solves) when none solves.
-    """
-    grid = dmax * np.array([1e-3, 1e-2, 0.05, 0.15, 0.35, 0.7])
-    # probe each candidate scaling at a small delta; keep the one certifying the largest alpha
-    probes = []
-    for T in scalings:
-        prob.set_scaling(T)
-        s = attempt(float(grid[1]))
-        if s is not None:
-            probes.append(s)
-    if probes:
-        first = max(probes, key=lambda s: s.alpha)
-        prob.set_scaling(first.T)
-        sols: list[_Solved | None] = [first if i == 1 else attempt(float(d))
-                                      for i, d in enumerate(grid)]
-    else:
-        prob.set_scaling(scalings[0])
-        sols = [attempt(float(d)) for d in grid]
-    good = [(s.alpha * s.delta, i) for i, s in enumerate(sols) if s is not None]
-    if not good:
-        _fail(statuses, f"every delta tried in [{grid[0]:g}, {grid[-1]:g}]")
-    _, ib = max(good)
-    best = cast(_Solved, sols[ib])  # ib indexes a solved point (good lists only those)
-    # bounded Brent search on log(delta) between the neighbouring grid points
-    lo_x = math.log(grid[ib - 1]) if ib > 0 else math.log(grid[0] / 10)
-    hi_x = math.log(grid[ib + 1]) if ib + 1 < len(grid) else math.log(0.999 * dmax)
-
-    def value(x: float) -> float:
-        nonlocal best
-        s = attempt(math.exp(x))
-        if s is None:
-            return 0.0
-        if s.alpha * s.delta > best.alpha * best.delta:
-            best = s
-        return -s.alpha * s.delta / (best.alpha * best.delta)
-
-    import scipy.optimize
-
-    scipy.optimize.minimize_scalar(value, bounds=(lo_x, hi_x), method="bounded",
-                                   options={"xatol": 0.03, "maxiter": 12})
-    return prob.refine(best, passes=1)
-
-
-def _value(x: Any) -> np.ndarray:
-    """``x.value`` of a solved cvxpy Variable / set Parameter (cvxpy types it Optional)."""
-    v = x.value
-    if v is None:
-        raise RuntimeError(f"internal: cvxpy {x.name()} has no value after an optimal solve")
-    return v
-
-
-def _fail(statuses: list[str], where: str) -> NoReturn:
-    if statuses and all(s.startswith("infeasible") for s in statuses):
-        raise DesignError(f"the LMIs (3.20a)-(3.20c) of Lemma 3.4.1 are infeasible for {where}"
-                          " (try a larger region, a smaller delta or a lower r)")
-    if "infeasible" in statuses:
-        raise DesignError(f"the LMIs (3.20a)-(3.20c) of Lemma 3.4.1 are infeasible for {where};"
-                          f" solver statuses: {sorted(set(statuses))}")
-    raise SolverError(f"Clarabel found no verified solution of (3.20a)-(3.20c) for {where}; "
-                      f"statuses: {sorted(set(statuses))}", status=statuses[-1] if statuses
-                      else None)
-

@@ -24,7 +24,7 @@ LAYERS: dict[str, int] = {
     # 2: design
     "_dobc": 2, "preview": 2, "ocp": 2, "observer": 2, "lmi": 2, "predictor": 2,
     "stability": 2, "_placement": 2, "_dobc_sampled": 2, "_discrete_eso": 2,
-    "_lmi_discrete": 2,
+    "_lmi_discrete": 2, "_lmi_search": 2,
     # 3: controller
     "_controller_base": 3, "_controller": 3,
     # 4: engine: simulation, C generation and verification
