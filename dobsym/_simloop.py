@@ -30,6 +30,7 @@ import numpy as np
 
 from ._controller_base import SampledController
 from .errors import ArgumentTypeError
+from .plant import NonlinearPlant
 
 __all__ = ["Loop", "LoopRun", "LoopSpec", "build_loop", "jit", "resolve_compiler", "run_loop",
            "segment"]
@@ -45,15 +46,14 @@ _JIT_CACHE_SIZE = 16
 class LoopSpec:
     """What the loop is made of (validated by :func:`dobsym.simulate`).
 
-    ``rhs`` is the plant ``(x, u[, d]) -> x'``, ``u_op`` its operating input, ``measure`` /
-    ``output`` / ``exogenous`` the SX Functions ``x -> y``, ``x -> z``, ``t -> d``;
-    ``actuator`` the plant-side limits; ``R`` the input weight of the cost (2.9); ``period``
-    the controller's Ts (or the output grid of a continuous controller); ``delay`` the plant's
-    input delay h; ``bounds`` the admissible box of the plant state.
+    ``plant`` gives the right-hand side ``(x, u[, d]) -> x'`` and the operating input;
+    ``measure`` / ``output`` / ``exogenous`` are the resolved SX Functions ``x -> y``,
+    ``x -> z``, ``t -> d``; ``actuator`` the plant-side limits; ``R`` the input weight of the
+    cost (2.9); ``period`` the controller's Ts (or the output grid of a continuous controller);
+    ``delay`` the plant's input delay h; ``bounds`` the admissible box of the plant state.
     """
 
-    rhs: ca.Function
-    u_op: np.ndarray
+    plant: NonlinearPlant
     measure: ca.Function
     output: ca.Function
     exogenous: ca.Function
@@ -69,15 +69,15 @@ class LoopSpec:
 
     @property
     def nx(self) -> int:
-        return int(self.rhs.numel_in(0))
+        return self.plant.nx
 
     @property
     def m(self) -> int:
-        return int(self.rhs.numel_in(1))
+        return self.plant.m
 
     @property
     def nd(self) -> int:
-        return int(self.rhs.numel_in(2)) if self.rhs.n_in() == 3 else 0
+        return self.plant.nd
 
     @property
     def continuous(self) -> bool:
@@ -236,10 +236,10 @@ def jit(fn: ca.Function, compiler: str) -> tuple[ca.Function, dict[int, ca.Funct
 
 def _plant_dae(spec: LoopSpec, xs: ca.SX, ua: ca.SX, t: ca.SX) -> tuple[ca.SX, ca.SX]:
     """The plant's x' = rhs(x, u_op + u, d(t)) and the cost quadratures (2.9) at (x, u)."""
-    args = [xs, ca.DM(spec.u_op) + ua] + ([spec.exogenous(t)] if spec.nd else [])
+    args = [xs, ca.DM(spec.plant.u_op) + ua] + ([spec.exogenous(t)] if spec.nd else [])
     z = spec.output(xs)
     quad = ca.vertcat(z**2, ua**2, ca.mtimes([ua.T, ca.DM(spec.R), ua]), ua)
-    return spec.rhs(*args), quad
+    return spec.plant.rhs(*args), quad
 
 
 def _alive(spec: LoopSpec, X: ca.MX) -> ca.MX:

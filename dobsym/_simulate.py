@@ -314,7 +314,6 @@ class _Run:
     """A validated simulation: the loop's specification and everything around it."""
 
     spec: LoopSpec
-    plant: NonlinearPlant
     names: tuple[str, ...]
     x0: np.ndarray
     t_grid: np.ndarray
@@ -431,11 +430,11 @@ def _setup(plant: object, controller: object, opts: IntegratorOptions,
                          "numpy instead of casadi operations?)")
     delay = ctrl.model.delay if pl.delay is None else pl.delay
     period, t_grid = _grid(ctrl, kw["t_final"], kw["dt"], delay)
-    spec = LoopSpec(rhs=pl.rhs, u_op=pl.u_op, measure=meas, output=outp, exogenous=d_f,
+    spec = LoopSpec(plant=pl, measure=meas, output=outp, exogenous=d_f,
                     controller=ctrl, actuator=actuator, R=R_, period=period, delay=delay,
                     bounds=(lo_b, hi_b), method="cvodes" if opts.method == "cvodes" else "rk",
                     cvodes=opts.cvodes, substeps=opts.substeps)
-    return _Run(spec=spec, plant=pl, names=names, x0=x_init, t_grid=t_grid, gamma=gamma_,
+    return _Run(spec=spec, names=names, x0=x_init, t_grid=t_grid, gamma=gamma_,
                 time_unit=kw["time_unit"], n=eso.n, r=eso.r, q=eso.q)
 
 
@@ -499,7 +498,7 @@ def _collect(run: _Run, raw: LoopRun, diagnostics: dict[str, object]) -> Simulat
         t=_ro(t_out), x=_ro(raw.states[:spec.nx, :K_rows].T), y=_ro(y_a), u=_ro(ua_a),
         u_command=_ro(ucmd_a), eta_hat=_ro(eh_a), x_hat=_ro(eh_a[:, :run.n]),
         w_hat=_ro(eh_a[:, run.n:].reshape(-1, run.r + 1, run.q)), z=_ro(z_a), d=_ro(d_a),
-        x_op=_ro(run.plant.x_op), u_op=_ro(run.plant.u_op), Ts=spec.controller.Ts,
+        x_op=_ro(spec.plant.x_op), u_op=_ro(spec.plant.u_op), Ts=spec.controller.Ts,
         metrics=MappingProxyType(metrics), state_names=run.names, time_unit=run.time_unit,
         diagnostics=MappingProxyType(diagnostics),
     )
