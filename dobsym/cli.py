@@ -184,7 +184,8 @@ _MAGLEV_L = [
 
 def builtin_maglev() -> DesignSpec:
     """The embedded default: MAGLEV of Sec. 3.5 (gamma = 0.1, R = 1, r = 2), the ESO gain of
-    Sec. 3.5.3, sampled at 1 kHz (ZOH)."""
+    Sec. 3.5.3, sampled at 1 kHz (ZOH); the thesis' continuous chain (Thm 3.3.1), as
+    ``codegen/maglev.toml``."""
     from .design_schema import DesignSpec
     from .examples import maglev
 
@@ -192,7 +193,8 @@ def builtin_maglev() -> DesignSpec:
                       model=maglev().model, gamma=0.1, R=np.eye(1), r=2,
                       observer={"L": np.array(_MAGLEV_L)}, Ts=1e-3, method="zoh", u_min=None,
                       u_max=None, precision="double",
-                      description="MAGLEV, thesis Sec. 3.5 (Table 3.1, model (3.23))")
+                      description="MAGLEV, thesis Sec. 3.5 (Table 3.1, model (3.23))",
+                      chain="continuous")
 
 
 def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
@@ -243,13 +245,22 @@ def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
     headline = res.controller.describe().headline
     if headline:
         say(out, f"  {headline}")
-    say(out, f"  observer poles: max Re = {np.max(res.observer_poles.real):.6g}; sampled closed "
-          f"loop spectral radius = {res.spectral_radius:.8f}")
+    obs = (f"discrete observer: max |z| = {np.max(np.abs(res.observer_poles)):.6g}"
+           if res.observer_discrete else
+           f"observer poles: max Re = {np.max(res.observer_poles.real):.6g}")
+    say(out, f"  {spec.chain} chain; {obs}; sampled closed loop spectral radius = "
+          f"{res.spectral_radius:.8f}")
+    other = next((c for n, c in res.chains.items() if n != spec.chain), None)
+    if other is not None and not isinstance(other, str):
+        say(out, f"  (the {other.name} chain: spectral radius {other.spectral_radius:.8f}"
+              + (f", cost {other.cost:.6g} vs {res.shipped.cost:.6g}"
+                 if other.cost is not None and res.shipped.cost is not None else "") + ")")
     if res.verification is not None:
         v = res.verification
         say(out, f"  C verified over {v.steps} steps: max relative difference "
               f"{v.max_rel_diff:.3g} (tolerance {v.tolerance_rel:.3g})")
-    say(out, f"  wrote {res.out_dir}/ (design.json, report.md, response.png, poles.png, c/)")
+    say(out, f"  wrote {res.out_dir}/ (design.json, report.md, response.png, poles.png, "
+          "chains.png, c/)")
     return 0
 
 

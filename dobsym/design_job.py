@@ -26,8 +26,8 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +35,17 @@ import numpy as np
 
 from ._controller import SampledController, controller, predictor_controller
 from ._dobc import DOBC, dobc
+from ._linalg import zoh
 from .codegen import CPackage, generate_c
 from .design_io import MARKER, commit, prepare_output, staging, write_marker
-from .design_report import OrderComparison, order_comparison, order_figure, order_report
-from .design_schema import DesignSpec, ModelFileError
+from .design_report import (
+    OrderComparison,
+    order_comparison,
+    report_markdown,
+    report_plots,
+    response_steps,
+)
+from .design_schema import CHAINS, DesignSpec, ModelFileError
 from .errors import DesignError
 from .lmi import Disk, HalfPlane, LMIRegion, ObserverLMI, Sector, lmi_observer_gain
 from .observer import ESO
@@ -49,6 +56,43 @@ __all__ = ["DesignResult", "run_design"]
 
 
 @dataclass(frozen=True, eq=False)
+class Chain:
+    """One design chain on the design model (``sampling.design``).
+
+    ``name`` is ``"sampled"`` (the sampled-data DOBC ``dobc(..., Ts=)`` + a discrete-time ESO
+    where the observer specification has one, else the continuous ESO discretized) or
+    ``"continuous"`` (Thm 3.3.1 + the continuous ESO (3.17a) discretized). ``gain`` is the ESO
+    gain (an :class:`~dobsym.ObserverGain` or the given L); ``discrete_eso`` tells whether it
+    was designed in discrete time, ``observer_note`` how. ``observer_poles`` are the
+    eigenvalues of its error dynamics in its own domain (s-plane: eig(A_bar - L C_bar) of
+    (3.19); z-plane for a discrete ESO), ``observer_z`` the same in the z-plane (exp(lambda
+    Ts) for a continuous ESO: the eigenvalues of its sampled transition matrix) and ``dobc_z``
+    the discrete closed loop of the state feedback under the ZOH, eig(Ad + Bd Kx). ``loop`` is
+    the sampled closed loop with the design model (``controller.sampled_loop()``); ``cost``
+    the cost (2.9) of the comparison run (:func:`_cost_run`), None when the loop is unstable.
+    """
+
+    name: str
+    design: DOBC
+    gain: Any
+    L: np.ndarray
+    discrete_eso: bool
+    observer_note: str
+    observer_poles: np.ndarray
+    observer_z: np.ndarray
+    dobc_z: np.ndarray
+    controller: SampledController
+    sampled_eigs: np.ndarray
+    spectral_radius: float
+    lmi: ObserverLMI | None = None
+    cost: float | None = None
+
+    @property
+    def stable(self) -> bool:
+        return self.spectral_radius < 1.0
+
+
+@dataclass(frozen=True, eq=False)
 class DesignResult:
     """What :func:`run_design` computed and wrote.
 
@@ -56,7 +100,10 @@ class DesignResult:
     the controller (``controller.sampled_loop()``, limits inactive; for a delayed model the
     delay is a shift register of the plant's own); ``spectral_radius`` their largest modulus
     (< 1: stable). ``controller`` is a :class:`~dobsym.PredictorController` for a delayed
-    model, a :class:`~dobsym.Controller` otherwise.
+    model, a :class:`~dobsym.Controller` otherwise. ``observer_poles`` are the ESO's
+    eigenvalues in its own domain (z-plane when ``observer_discrete``). ``chains`` holds both
+    design chains (:class:`Chain`, or the reason a chain could not be designed), the shipped
+    one (``spec.chain``) first; ``cost_steps`` is the length of their comparison run.
     """
 
     spec: DesignSpec
@@ -73,13 +120,22 @@ class DesignResult:
     files: tuple[Path, ...]
     observer_lmi: ObserverLMI | None = None
     orders: OrderComparison | None = None
+    chains: dict[str, Chain | str] = field(default_factory=dict)
+    observer_discrete: bool = False
+    cost_steps: int = 0
+
+    @property
+    def shipped(self) -> Chain:
+        chain = self.chains[self.spec.chain]
+        if not isinstance(chain, Chain):  # pragma: no cover - run_design ships a design only
+            raise RuntimeError("internal: the shipped chain was not designed")
+        return chain
 
 
 # ----------------------------------------------------------------------------- design
 
 
-def _region(spec: DesignSpec) -> LMIRegion:
-    reg = spec.observer["region"]
+def _region(reg: Mapping[str, Any]) -> LMIRegion:
     parts: list[LMIRegion] = []
     if "disk" in reg:
         parts.append(Disk(*reg["disk"]))
@@ -93,63 +149,174 @@ def _region(spec: DesignSpec) -> LMIRegion:
     return region
 
 
-def _observer_gain(spec: DesignSpec, eso: ESO,
-                   K: np.ndarray) -> tuple[np.ndarray, ObserverLMI | None]:
-    """The ESO gain of the file and, for an LMI region, its certificate. ``K`` is the matrix
-    of (3.20b): [Kx, Kv Phi] for the DOBC (Sec. 3.4), Psi(Dt) for the DOBP (Sec. 5.3)."""
-    obs = spec.observer
-    if "region" in obs:
-        try:
-            res = lmi_observer_gain(eso, K, _region(spec), delta=obs["delta"])
-        except (ValueError, DesignError) as exc:
-            raise ModelFileError("observer.region", str(exc)) from None
-        return np.asarray(res.L), res
-    if "L" in obs:
-        return np.asarray(obs["L"], dtype=float), None
+def s_disk_of(z_disk: tuple[float, float], Ts: float) -> tuple[float, float]:
+    """The s-plane disk on the real interval that z = exp(s Ts) maps onto the real interval of
+    the z-plane disk ``z_disk`` = (center, radius): (ln(c - rho) + ln(c + rho)) / (2 Ts) and
+    (ln(c + rho) - ln(c - rho)) / (2 Ts). The continuous chain's counterpart of a z_disk."""
+    c, rho = z_disk
+    if c - rho <= 0:
+        raise DesignError(f"observer.region.z_disk = [{c:g}, {rho:g}] reaches z <= 0, which no "
+                          "s-plane region maps onto: no continuous-time counterpart")
+    lo, hi = math.log(c - rho) / Ts, math.log(c + rho) / Ts
+    return (lo + hi) / 2.0, (hi - lo) / 2.0
+
+
+_NO_DISCRETE = {"L": "a given L", "bandwidth": "observer.bandwidth",
+                "poles": 'observer.poles with structure = "decoupled"',
+                "region": "an s-plane observer.region"}
+
+
+def _observer_gain(spec: DesignSpec, eso: ESO, K: np.ndarray, chain: str
+                   ) -> tuple[Any, ObserverLMI | None, str]:
+    """The ESO gain of the file for ``chain`` (see :class:`Chain`), its LMI certificate (for a
+    region) and a note on how it was designed. ``K`` is the matrix of (3.20b): [Kx, Kv Phi]
+    for the DOBC (Sec. 3.4), Psi(Dt) for the DOBP (Sec. 5.3)."""
+    obs, Ts = spec.observer, spec.Ts
+    kind = next(k for k in ("L", "poles", "bandwidth", "region", "kalman") if k in obs)
+    zreg = kind == "region" and "z_disk" in obs["region"]
+    discrete = chain == "sampled" and (kind == "kalman" or zreg or (
+        kind == "poles" and obs["structure"] == "full"))
+    hold = f"discretized ({spec.method.upper()} on y)"
+    if discrete:
+        note = {"poles": "discrete-time ESO: the s-plane poles mapped by z = exp(lambda Ts) "
+                         "(ESO.place(..., Ts=, domain='s'), current form)",
+                "kalman": "discrete-time Kalman ESO (sampled DARE, ESO.kalman(..., Ts=), "
+                          "current form)",
+                "region": "discrete-time ESO of the discrete Lemma 3.4.1 in the z-plane disk "
+                          "(lmi_observer_gain(..., Ts=), current form)"}[kind]
+    elif chain == "sampled":
+        note = (f"{_NO_DISCRETE[kind]} has no discrete-time counterpart: the continuous ESO "
+                f"(3.17a) {hold}, under the sampled-data DOBC")
+    else:
+        note = f"continuous ESO (3.17a) {hold}"
+        if kind == "kalman":
+            note += "; continuous Kalman filter ARE with the intensity R_v Ts"
+        elif zreg:
+            note += "; Lemma 3.4.1 in the s-plane disk on the real interval of the z_disk"
     try:
-        if "poles" in obs:
-            return np.asarray(eso.place(obs["poles"], structure=obs["structure"])), None
-        return np.asarray(eso.bandwidth(obs["bandwidth"])), None
+        if kind == "region":
+            reg = obs["region"]
+            if zreg and discrete:
+                region: LMIRegion = Disk(*reg["z_disk"])
+            else:
+                region = Disk(*s_disk_of(reg["z_disk"], Ts)) if zreg else _region(reg)
+            res = lmi_observer_gain(eso, K, region, delta=obs["delta"],
+                                    Ts=Ts if discrete else None)
+            return res, res, note
+        if kind == "L":
+            return np.asarray(obs["L"], dtype=float), None, note
+        if kind == "kalman":
+            kal = obs["kalman"]
+            R_v = kal["R_v"] if discrete else kal["R_v"] * Ts
+            return eso.kalman(kal["Q_w"], R_v, Q_x=kal.get("Q_x"),
+                              Ts=Ts if discrete else None), None, note
+        if kind == "poles":
+            if discrete:
+                return eso.place(obs["poles"], Ts=Ts, domain="s", form="current"), None, note
+            return eso.place(obs["poles"], structure=obs["structure"]), None, note
+        return eso.bandwidth(obs["bandwidth"]), None, note
     except (ValueError, DesignError) as exc:
-        key = "observer.poles" if "poles" in obs else "observer.bandwidth"
-        raise ModelFileError(key, str(exc)) from None
+        raise ModelFileError(f"observer.{kind}", str(exc)) from None
 
 
-def _sampled_controller(spec: DesignSpec, design: DOBC, eso: ESO, L: np.ndarray,
+def _sampled_controller(spec: DesignSpec, design: DOBC, eso: ESO, gain: Any, discrete: bool,
                         pred: DOBP | None) -> SampledController:
     # certified by _compute with the job's own message (naming the delay for a DOBP)
+    method = None if discrete else spec.method  # a discrete ESO brings its form
     if pred is None:
-        return controller(design, eso, L, Ts=spec.Ts, method=spec.method, u_min=spec.u_min,
+        return controller(design, eso, gain, Ts=spec.Ts, method=method, u_min=spec.u_min,
                           u_max=spec.u_max, certify=False)
     K = design.K if spec.law == "dobc" else design.Kx
-    return predictor_controller(pred, eso, L, K, Ts=spec.Ts, method=spec.method,
+    return predictor_controller(pred, eso, gain, K, Ts=spec.Ts, method=method,
                                 u_min=spec.u_min, u_max=spec.u_max, certify=False)
 
 
-def _compute(spec: DesignSpec) -> tuple[DOBC, ESO, np.ndarray, SampledController, np.ndarray,
-                                        np.ndarray, ObserverLMI | None]:
-    eso = ESO(spec.model, spec.r)
-    design = dobc(spec.model, spec.gamma, spec.R, r=spec.r)
-    pred = dobp(spec.model, spec.model.delay, r=spec.r) if spec.model.delay > 0 else None
-    L, lmi = _observer_gain(spec, eso, design.K if pred is None else pred.Psi)
-    poles = np.linalg.eigvals(eso.error_matrix(L))
-    if np.max(poles.real) >= 0:
-        raise DesignError(f"the observer A_bar - L C_bar is not Hurwitz (max Re of its poles = "
-                          f"{np.max(poles.real):.4g}); choose other observer poles or L")
-    ctrl = _sampled_controller(spec, design, eso, L, pred)
+def _chain(spec: DesignSpec, name: str, eso: ESO, pred: DOBP | None) -> Chain:
+    """Design one chain (see :class:`Chain`); DesignError / ModelFileError when it cannot."""
+    m, Ts = spec.model, spec.Ts
+    design = dobc(m, spec.gamma, spec.R, r=spec.r, Ts=Ts if name == "sampled" else None)
+    gain, lmi, note = _observer_gain(spec, eso, design.K if pred is None else pred.Psi, name)
+    discrete = getattr(gain, "Ts", None) is not None
+    L = np.asarray(gain)
+    if discrete:
+        poles = np.asarray(gain.eigenvalues)
+        if np.max(np.abs(poles)) >= 1:
+            raise DesignError(f"the discrete observer is not Schur (max |z| of its eigenvalues "
+                              f"= {np.max(np.abs(poles)):.6g}); choose other observer poles")
+        observer_z = poles
+    else:
+        poles = np.linalg.eigvals(eso.error_matrix(L))
+        if np.max(poles.real) >= 0:
+            raise DesignError(f"the observer A_bar - L C_bar is not Hurwitz (max Re of its "
+                              f"poles = {np.max(poles.real):.4g}); choose other observer poles "
+                              "or L")
+        observer_z = np.exp(poles * Ts)
+    Ad, Bd = zoh(m.A, m.Bu, Ts)
+    ctrl = _sampled_controller(spec, design, eso, gain, discrete, pred)
     loop = ctrl.sampled_loop()
-    if not loop.stable:
-        rho = loop.spectral_radius
-        if pred is None:
-            raise DesignError(f"the sampled closed loop of the design model is unstable "
-                              f"(spectral radius {rho:.6g} >= 1); lower Ts or retune the "
-                              "observer")
-        raise DesignError(
-            f"the sampled closed loop of the delayed design model with the DOBP controller is "
-            f"unstable (spectral radius {rho:.6g} >= 1; h = {pred.delay:g} = "
-            f"{ctrl.delay_samples} samples, {spec.method.upper()}); retune the observer (a "
-            "slower ESO, FOH on y) or lower Ts")
-    return design, eso, L, ctrl, poles, loop.eigenvalues, lmi
+    return Chain(name=name, design=design, gain=gain, L=L, discrete_eso=discrete,
+                 observer_note=note, observer_poles=poles, observer_z=observer_z,
+                 dobc_z=np.linalg.eigvals(Ad + Bd @ design.Kx), controller=ctrl,
+                 sampled_eigs=loop.eigenvalues, spectral_radius=float(loop.spectral_radius),
+                 lmi=lmi)
+
+
+def _unstable(spec: DesignSpec, chain: Chain, other: Chain | str) -> DesignError:
+    rho, ctrl = chain.spectral_radius, chain.controller
+    if spec.model.delay == 0:
+        msg = (f"the sampled closed loop of the design model is unstable (spectral radius "
+               f"{rho:.6g} >= 1); lower Ts or retune the observer")
+    else:
+        hold = "discrete ESO" if chain.discrete_eso else spec.method.upper()
+        msg = (f"the sampled closed loop of the delayed design model with the DOBP controller "
+               f"is unstable (spectral radius {rho:.6g} >= 1; h = {spec.model.delay:g} = "
+               f"{ctrl.delay_samples} samples, {hold}); retune the observer (a slower ESO, FOH "
+               "on y) or lower Ts")
+    if isinstance(other, Chain) and other.stable:
+        msg += (f". The {other.name} chain is stable (spectral radius "
+                f"{other.spectral_radius:.6g}): set sampling.design = \"{other.name}\" in the "
+                "model file to ship it")
+    return DesignError(msg)
+
+
+def _cost_run(chain: Chain, spec: DesignSpec, steps: int) -> float | None:
+    """The cost (2.9) of the comparison run: the design model from rest, a unit step in w1 at
+    t = 0, ``steps`` samples; sum_k (z_k'z_k + gamma u_k'R u_k) Ts. None if unstable."""
+    if not chain.stable:
+        return None
+    e = np.zeros(spec.model.q)
+    e[0] = 1.0
+    tr = record_trace(chain.controller, steps, disturbance=lambda t: e)
+    z = tr.x @ spec.model.Cz.T
+    R = chain.design.R
+    u = np.asarray(tr.u)
+    return float((np.sum(z * z) + chain.design.gamma * np.einsum("ki,ij,kj->", u, R, u))
+                 * spec.Ts)
+
+
+def _compute(spec: DesignSpec) -> tuple[dict[str, Chain | str], ESO, int]:
+    """Both chains, the requested one first; refuses (DesignError) when the requested one
+    fails or its sampled loop is unstable. Returns the chains, the ESO and the steps of the
+    comparison run."""
+    eso = ESO(spec.model, spec.r)
+    pred = dobp(spec.model, spec.model.delay, r=spec.r) if spec.model.delay > 0 else None
+    other_name = next(c for c in CHAINS if c != spec.chain)
+    shipped = _chain(spec, spec.chain, eso, pred)
+    other: Chain | str
+    try:
+        other = _chain(spec, other_name, eso, pred)
+    except (DesignError, ModelFileError, ValueError) as exc:
+        other = str(exc)
+    if not shipped.stable:
+        raise _unstable(spec, shipped, other)
+    steps = response_steps(spec.Ts, shipped.sampled_eigs)
+    chains: dict[str, Chain | str] = {}
+    for c in (shipped, other):
+        if isinstance(c, Chain):
+            chains[c.name] = replace(c, cost=_cost_run(c, spec, steps))
+        else:
+            chains[other_name] = c
+    return chains, eso, steps
 
 
 def _jsonable(v: Any) -> Any:
@@ -166,6 +333,29 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+def _chain_json(c: Chain | str, shipped: bool, steps: int) -> dict[str, Any]:
+    if not isinstance(c, Chain):
+        return {"available": False, "reason": c, "shipped": False}
+    d = c.design
+    return {
+        "available": True, "shipped": shipped,
+        "dobc": {"Ts": d.Ts, "Kx": d.Kx, "K": d.K, "Kw": list(d.Kw),
+                 "reference": ("sampled-data DOBC (continuous cost (2.9) over ZOH-held inputs)"
+                               if d.Ts is not None else "Thm 3.3.1, eqs. (3.2), (3.10), (3.12)"),
+                 "closed_loop_z": c.dobc_z},
+        "observer": {"discrete": c.discrete_eso, "how": c.observer_note, "L": c.L,
+                     "domain": "z" if c.discrete_eso else "s",
+                     "eigenvalues": c.observer_poles, "eigenvalues_z": c.observer_z,
+                     "max_abs_z": float(np.max(np.abs(c.observer_z)))},
+        "spectral_radius": c.spectral_radius, "stable": c.stable,
+        "sampled_closed_loop_eigs": c.sampled_eigs,
+        "cost": c.cost,
+        "cost_run": {"reference": "cost (2.9) summed: sum_k (z_k'z_k + gamma u_k'R u_k) Ts",
+                     "disturbance": "unit step in w1 at t = 0, design model from rest",
+                     "steps": steps},
+    }
+
+
 def _design_json(res: DesignResult) -> dict[str, Any]:
     from ._version import __version__
 
@@ -174,27 +364,40 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
     dd = ctrl.discrete
     if dd is None:  # run_design builds sampled controllers only
         raise RuntimeError("internal: the design's controller is not sampled")
+    sampled = des.Ts is not None
+    obs_cert = ({"observer_spectral_radius": float(np.max(np.abs(res.observer_poles)))}
+                if res.observer_discrete else
+                {"observer_max_real_part": float(np.max(res.observer_poles.real))})
     out: dict[str, Any] = {
         "dobsym_version": __version__,
         "source": spec.source,
         "name": spec.name,
         "model": {"A": m.A, "Bu": m.Bu, "Bw": m.Bw, "Cy": m.Cy, "Cz": m.Cz, "delay": m.delay,
                   "n": m.n, "m": m.m, "q": m.q, "p": m.p},
-        "dobc": {"reference": "Thm 3.3.1, eqs. (3.2), (3.10), (3.12)", "gamma": des.gamma,
+        "dobc": {"reference": ("sampled-data DOBC: the continuous cost (2.9) minimized over "
+                               "ZOH-held inputs (DARE + Stein equation)" if sampled else
+                               "Thm 3.3.1, eqs. (3.2), (3.10), (3.12)"),
+                 "Ts": des.Ts, "gamma": des.gamma,
                  "R": des.R, "r": des.r, "S": des.S, "Kx": des.Kx, "Kv": des.Kv,
                  "Phi": des.Phi, "Kw": list(des.Kw), "K": des.K,
+                 "closed_loop_domain": "z" if sampled else "s",
                  "closed_loop_poles": np.linalg.eigvals(des.Acl)},
         "observer": {"reference": "ESO (3.17a), error dynamics (3.19)", "r": spec.r,
                      "l": res.eso.l, "L": res.L, "poles": res.observer_poles,
-                     "given": sorted(spec.observer)},
-        "sampling": {"Ts": dd.Ts, "method": dd.method, "Phi": dd.Phi, "Gamma_u": dd.Gamma_u,
-                     "Gamma_1": dd.Gamma_1, "Gamma_2": dd.Gamma_2},
+                     "discrete": res.observer_discrete,
+                     "domain": "z" if res.observer_discrete else "s",
+                     "how": res.shipped.observer_note, "given": sorted(spec.observer)},
+        "sampling": {"Ts": dd.Ts, "method": dd.method, "design": spec.chain, "Phi": dd.Phi,
+                     "Gamma_u": dd.Gamma_u, "Gamma_1": dd.Gamma_1, "Gamma_2": dd.Gamma_2},
         "saturation": {"u_min": ctrl.u_min, "u_max": ctrl.u_max},
         "certificates": {"are_residual": des.are_residual,
                          "convergence_bandwidth": des.convergence_bandwidth,
-                         "observer_max_real_part": float(np.max(res.observer_poles.real)),
+                         **obs_cert,
                          "sampled_closed_loop_spectral_radius": res.spectral_radius,
                          "sampled_closed_loop_eigs": res.sampled_eigs},
+        "comparison": {"shipped": spec.chain,
+                       **{name: _chain_json(c, name == spec.chain, res.cost_steps)
+                          for name, c in res.chains.items()}},
         "c_package": {"dir": "c", "name": res.package.name,
                       "precision": res.package.precision,
                       "files": [p.name for p in res.package.files],
@@ -203,7 +406,8 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
     }
     if res.observer_lmi is not None:
         lm = res.observer_lmi
-        out["observer"]["lmi"] = {"reference": "Lemma 3.4.1, (3.20a)-(3.20c)",
+        out["observer"]["lmi"] = {"reference": "Lemma 3.4.1, (3.20a)-(3.20c)" + (
+                                      " (discrete, delta-operator form)" if lm.Ts else ""),
                                   "region": dict(spec.observer["region"]), "alpha": lm.alpha,
                                   "delta": lm.delta, "margins": dict(lm.margins),
                                   "status": lm.status, "K": lm.K}
@@ -215,155 +419,6 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
                                "bound_rel": v.bound_rel, "tolerance_rel": v.tolerance_rel,
                                "passed": v.passed, "saturated_steps": v.saturated_steps}
     return _jsonable(out)
-
-
-def _constant(e: np.ndarray) -> Callable[[float], np.ndarray]:
-    return lambda t: e
-
-
-def _response_steps(spec: DesignSpec, sampled_eigs: np.ndarray) -> int:
-    """Samples of the response plots: 10 time constants of the slowest sampled mode."""
-    slow = min(np.min(np.abs(np.log(np.abs(sampled_eigs[np.abs(sampled_eigs) > 0])))),
-               1.0) / spec.Ts
-    return int(np.clip(np.ceil(10.0 / max(slow, 1e-12) / spec.Ts), 50, 4000))
-
-
-def _plots(res: DesignResult, folder: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ctrl, spec = res.controller, res.spec
-    m = spec.model
-    N = _response_steps(spec, res.sampled_eigs)
-    q_shown = min(m.q, 4)
-    fig, axes = plt.subplots(2, q_shown, figsize=(4.2 * q_shown, 6), squeeze=False,
-                             sharex=True)
-    for j in range(q_shown):
-        e = np.zeros(m.q)
-        e[j] = 1.0
-        tr = record_trace(ctrl, N, disturbance=_constant(e))
-        z = tr.x @ m.Cz.T
-        for i in range(z.shape[1]):
-            axes[0, j].plot(tr.t, z[:, i], label=f"z{i + 1}")
-        for i in range(m.m):
-            axes[1, j].step(tr.t, tr.u[:, i], where="post", label=f"u{i + 1}")
-        axes[0, j].set_title(f"unit step in w{j + 1}")
-        axes[0, j].set_ylabel("z = Cz x (model units)")
-        axes[1, j].set_ylabel("u (model units)")
-        axes[1, j].set_xlabel("t (time unit of A)")
-        for ax in axes[:, j]:
-            ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=8)
-    how = (f"delayed design model (5.1), h = {m.delay:g}" if m.delay else "design model (2.8)")
-    fig.suptitle(f"{spec.name}: sampled closed loop, disturbance step response\n({how}, "
-                 f"{ctrl.describe().title})")
-    fig.tight_layout()
-    p1 = folder / "response.png"
-    fig.savefig(p1, dpi=110)
-    plt.close(fig)
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5))
-    cl = np.linalg.eigvals(res.design.Acl)
-    a1.plot(cl.real, cl.imag, "x", ms=9, label="eig(A + Bu Kx) (DOBC)")
-    a1.plot(res.observer_poles.real, res.observer_poles.imag, "o", mfc="none",
-            label="eig(A_bar - L C_bar) (ESO (3.19))")
-    a1.axvline(0, color="k", lw=0.8)
-    a1.set_xlabel("Re s (1 / time unit)")
-    a1.set_ylabel("Im s")
-    a1.set_title("continuous-time poles")
-    th = np.linspace(0, 2 * np.pi, 400)
-    a2.plot(np.cos(th), np.sin(th), "k-", lw=0.8, label="unit circle")
-    a2.plot(res.sampled_eigs.real, res.sampled_eigs.imag, "+", ms=9,
-            label=f"sampled loop, rho = {res.spectral_radius:.6f}")
-    z = res.sampled_eigs[np.abs(res.sampled_eigs) > 1e-6]
-    if z.size and np.min(z.real) > 0.5:  # fast sampling: zoom on the cluster near z = 1
-        pad = max(0.2 * (1.0 - np.min(z.real)), 1e-3)
-        a2.set_xlim(np.min(z.real) - pad, 1.0 + pad)
-        half = max(np.max(np.abs(z.imag)), 1.0 - np.min(z.real)) + pad
-        a2.set_ylim(-half, half)
-    else:
-        a2.set_aspect("equal")
-    a2.set_xlabel("Re z")
-    a2.set_ylabel("Im z")
-    a2.set_title(f"sampled closed loop (Ts = {spec.Ts:g}, {spec.method.upper()})")
-    for ax in (a1, a2):
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    p2 = folder / "poles.png"
-    fig.savefig(p2, dpi=110)
-    plt.close(fig)
-    if res.orders is None:
-        return [p1, p2]
-    return [p1, p2, order_figure(res.orders, folder / "r_choice.png",
-                                 title=f"{spec.name}: the choice of r (design model)")]
-
-
-def _fmt(a: np.ndarray) -> str:
-    return "[" + "; ".join(", ".join(f"{v:.6g}" for v in row) for row in np.atleast_2d(a)) + "]"
-
-
-def _report(res: DesignResult) -> str:
-    spec, des, ctrl, pkg = res.spec, res.design, res.controller, res.package
-    m = spec.model
-    which = f"(5.1), input delay h = {m.delay:g}" if m.delay else "(2.8)"
-    lines = [
-        f"# dobsym design: {spec.name}",
-        "",
-        f"Source: `{spec.source}`" + (f" — {spec.description}" if spec.description else ""),
-        "",
-        f"Model {which}: n = {m.n}, m = {m.m}, q = {m.q}, p = {m.p}; gamma = {spec.gamma:g}, "
-        f"r = {spec.r}; ESO (3.17a) with l = {res.eso.l}; Ts = {spec.Ts:g} "
-        f"({spec.method.upper()}); limits u_min = {ctrl.u_min}, u_max = {ctrl.u_max}.",
-        "",
-        "## Gains (Thm 3.3.1)",
-        "",
-        "| gain | value |",
-        "| --- | --- |",
-        f"| Kx | {_fmt(des.Kx)} |",
-    ]
-    lines += [f"| K_w,{i} | {_fmt(k)} |" for i, k in enumerate(des.Kw)]
-    lines += [
-        "",
-        "## Certificates",
-        "",
-        f"- ARE (3.2) relative residual: {des.are_residual:.2e}",
-        f"- convergence bandwidth min|eig(A + Bu Kx)|: {des.convergence_bandwidth:.6g}",
-        f"- observer poles: max Re = {np.max(res.observer_poles.real):.6g} (Hurwitz)",
-        f"- sampled closed loop with the design model"
-        f"{' (delay as a shift register, DOBP controller)' if spec.model.delay else ''}: "
-        f"spectral radius {res.spectral_radius:.8f} (< 1: stable)",
-        "",
-        *ctrl.describe().notes,
-        *order_report(res.orders, spec.r),
-        "## Responses",
-        "",
-        "![disturbance step response](response.png)",
-        "",
-        "![pole map](poles.png)",
-        "",
-        "## C package",
-        "",
-        f"Folder `c/`: `{pkg.name}.h`, `{pkg.name}.c`, `{pkg.name}_casadi.c` (generated from "
-        f"the CasADi Function `{pkg.function}`, {pkg.n_instructions} instructions), `main.c`, "
-        f"`Makefile`, `README.md`; precision `{pkg.precision}`.",
-        "",
-        "```sh",
-        "make -C c CFLAGS='-std=c99 -Wall -Wextra -pedantic -Werror -O2'",
-        "```",
-        "",
-    ]
-    v = res.verification
-    if v is None:
-        lines.append("Not verified here: run `dobsym design ... --verify` (needs gcc and make).")
-    else:
-        lines.append(f"Verified against the Python step over {v.steps} closed-loop steps with "
-                     f"`{v.cflags}`: max relative difference {v.max_rel_diff:.3g} (tolerance "
-                     f"{v.tolerance_rel:.3g}), {'passed' if v.passed else 'FAILED'}.")
-    lines.append("")
-    return "\n".join(lines)
 
 
 def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: bool = False,
@@ -387,7 +442,11 @@ def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: boo
     target = prepare_output(out, force=force,
                             protect=[source] if spec.text and source.is_file() else [])
     with staging(target) as tmp:
-        design, eso, L, ctrl, poles, eigs, lmi = _compute(spec)
+        chains, eso, steps = _compute(spec)
+        ship = chains[spec.chain]
+        if not isinstance(ship, Chain):  # pragma: no cover - _compute raises instead
+            raise RuntimeError("internal: the shipped chain was not designed")
+        ctrl, eigs = ship.controller, ship.sampled_eigs
         pkg = generate_c(ctrl, tmp / "c", name=spec.name, precision=spec.precision)
         ver = None
         if verify:
@@ -398,16 +457,17 @@ def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: boo
                 raise DesignError(f"the generated C does not match the Python step "
                                   f"(max relative difference {ver.max_rel_diff:.3g} > "
                                   f"{ver.tolerance_rel:.3g})")
-        res = DesignResult(spec=spec, design=design, eso=eso, L=L, controller=ctrl,
-                           observer_poles=poles, sampled_eigs=eigs,
+        res = DesignResult(spec=spec, design=ship.design, eso=eso, L=ship.L, controller=ctrl,
+                           observer_poles=ship.observer_poles, sampled_eigs=eigs,
                            spectral_radius=float(np.max(np.abs(eigs))), out_dir=out,
-                           package=pkg, verification=ver, files=(), observer_lmi=lmi,
-                           orders=order_comparison(ctrl, spec.r,
-                                                   min(_response_steps(spec, eigs), 1500)))
-        figs = _plots(res, tmp)
+                           package=pkg, verification=ver, files=(), observer_lmi=ship.lmi,
+                           orders=order_comparison(ctrl, spec.r, min(steps, 1500)),
+                           chains=chains, observer_discrete=ship.discrete_eso,
+                           cost_steps=steps)
+        figs = report_plots(res, tmp)
         (tmp / "design.json").write_text(json.dumps(_design_json(res), indent=2) + "\n",
                                          encoding="utf-8")
-        (tmp / "report.md").write_text(_report(res), encoding="utf-8")
+        (tmp / "report.md").write_text(report_markdown(res), encoding="utf-8")
         written = [tmp / "design.json", tmp / "report.md", *figs]
         if spec.text:
             (tmp / "model.toml").write_text(spec.text, encoding="utf-8")

@@ -19,21 +19,24 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
     r = 2                                # optional (0): derivatives of w fed forward
     law = "dobc"                         # only with delay > 0: "dobc" or "state" (below)
 
-    [observer]                           # exactly one of L, poles, bandwidth, region
+    [observer]                           # exactly one of L, poles, bandwidth, region, kalman
     L = [[...], ...]                     # the l x p gain itself, or
-    poles = [-20, -21, [-19, 3], ...]    # l poles ([re, im] for a complex one), or
+    poles = [-20, -21, [-19, 3], ...]    # l s-plane poles ([re, im] for a complex one), or
     bandwidth = 20.0                     # all poles at -bandwidth (ESO.bandwidth), or
     region = { disk = [0.0, 0.5] }       # LMI region of Lemma 3.4.1 (dobsym.lmi_observer_gain
-                                         # with K = [Kx, Kv Phi]); keys disk = [center, radius],
-                                         # half_plane = alpha (Re z < -alpha), sector_deg =
-                                         # half-angle; several keys intersect
+                                         # with K = [Kx, Kv Phi]); s-plane keys disk = [center,
+                                         # radius], half_plane = alpha (Re s < -alpha),
+                                         # sector_deg = half-angle (several intersect), or the
+                                         # z-plane z_disk = [center, radius] (alone), or
+    kalman = { Q_w = [[1e3]], R_v = [[1e-6]] }   # steady-state Kalman ESO (ESO.kalman; Q_x)
     delta = 5.0                          # with region: the decay rate of (3.20a) (default:
                                          # searched)
     structure = "full"                   # with poles: "full" or "decoupled" (ESO.place)
 
     [sampling]
     Ts = 0.001
-    method = "zoh"                       # or "foh" (hold on y)
+    method = "zoh"                       # or "foh" (hold on y of a discretized continuous ESO)
+    design = "sampled"                   # or "continuous" (below)
 
     [saturation]                         # optional, model (deviation) coordinates
     u_min = [-100.0]
@@ -41,6 +44,19 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
 
     [codegen]                            # optional
     precision = "double"                 # or "float"
+
+Design chains (``sampling.design``). ``"sampled"`` (the default): the sampled-data DOBC
+(``dobsym.dobc(..., Ts=)``, the continuous cost (2.9) minimized over ZOH-held inputs) and a
+discrete-time ESO designed on the exactly discretized augmented model, current form, where the
+observer specification has a discrete counterpart: ``poles`` (structure "full") mapped by
+z = exp(lambda Ts), ``kalman`` (sampled DARE; R_v the covariance of the samples), ``region =
+{ z_disk = ... }`` (discrete Lemma 3.4.1). ``L``, ``bandwidth``, ``poles`` with structure
+"decoupled" and the s-plane regions have none: the continuous ESO (3.17a) is discretized
+(``method``, ZOH/FOH on y) under the sampled-data DOBC. ``"continuous"``: Thm 3.3.1 and the
+continuous ESO discretized (``kalman``: the continuous filter ARE with intensity R_v Ts;
+``z_disk``: the s-plane disk on the real interval ln(center -+ radius) / Ts). The job designs
+both chains, compares them in the report and ships the requested one (refused when its
+sampled loop is unstable, naming the other chain if that one is stable).
 
 Every problem is a :class:`ModelFileError` naming the key (``model.Bw``, ``observer.poles``,
 ``model.A[1][0]``) and the problem. The full reference of the format (every key, its type and
@@ -85,8 +101,8 @@ from .codegen import Precision, _check_name
 from .errors import ModelError
 from .model import DisturbedModel
 
-__all__ = ["LAWS", "MAX_DELAY_INPUTS", "MAX_DIM", "MAX_FILE_BYTES", "MAX_ORDER", "MAX_R",
-           "DesignSpec", "ModelFileError", "load_design_file", "parse_design"]
+__all__ = ["CHAINS", "LAWS", "MAX_DELAY_INPUTS", "MAX_DIM", "MAX_FILE_BYTES", "MAX_ORDER",
+           "MAX_R", "DesignSpec", "ModelFileError", "load_design_file", "parse_design"]
 
 #: Largest model file read (bytes); at most this much + 1 is read.
 MAX_FILE_BYTES = 1_000_000
@@ -101,14 +117,18 @@ MAX_DELAY_INPUTS = 2000
 
 #: The laws of a delayed model (``design.law``): the DOBC gain on the prediction, or Kx only.
 LAWS = ("dobc", "state")
+#: The design chains (``sampling.design``): the sampled-data DOBC (``dobc(..., Ts=)``) with a
+#: discrete-time ESO where the observer specification has one, or Thm 3.3.1 with the
+#: continuous-time ESO (3.17a), discretized.
+CHAINS = ("sampled", "continuous")
 
 _KEYS: dict[str, tuple[set[str], set[str]]] = {  # section -> (required, optional)
     "": (set(), {"name", "description", "model", "design", "observer", "sampling",
                  "saturation", "codegen"}),
     "model": ({"A", "Bu", "Bw"}, {"Cy", "Cz", "delay"}),
     "design": ({"gamma"}, {"R", "r", "law"}),
-    "observer": (set(), {"L", "poles", "bandwidth", "structure", "region", "delta"}),
-    "sampling": ({"Ts"}, {"method"}),
+    "observer": (set(), {"L", "poles", "bandwidth", "structure", "region", "delta", "kalman"}),
+    "sampling": ({"Ts"}, {"method", "design"}),
     "saturation": (set(), {"u_min", "u_max"}),
     "codegen": (set(), {"precision", "name"}),
 }
@@ -142,6 +162,7 @@ class DesignSpec:
     description: str = ""
     text: str = ""
     law: str = "dobc"
+    chain: str = "sampled"
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -229,7 +250,7 @@ def _poles(key: str, value: Any) -> np.ndarray:
 
 
 def _region(key: str, value: Any) -> dict[str, Any]:
-    allowed = ("disk", "half_plane", "sector_deg")
+    allowed = ("disk", "half_plane", "sector_deg", "z_disk")
     if not isinstance(value, Mapping) or not value:
         raise ModelFileError(key, f"must be a table with one or more of {', '.join(allowed)}; "
                              f"got {value!r}")
@@ -237,11 +258,14 @@ def _region(key: str, value: Any) -> dict[str, Any]:
     for k, v in value.items():
         if k not in allowed:
             raise ModelFileError(f"{key}.{k}", f"unknown region (known: {', '.join(allowed)})")
-        if k == "disk":
+        if k in ("disk", "z_disk"):
             if not isinstance(v, list) or len(v) != 2:
-                raise ModelFileError(f"{key}.disk", f"is [center, radius]; got {v!r}")
-            out[k] = (_number(f"{key}.disk[0]", v[0]),
-                      _number(f"{key}.disk[1]", v[1], positive=True))
+                raise ModelFileError(f"{key}.{k}", f"is [center, radius]; got {v!r}")
+            out[k] = (_number(f"{key}.{k}[0]", v[0]),
+                      _number(f"{key}.{k}[1]", v[1], positive=True))
+            if k == "z_disk" and abs(out[k][0]) + out[k][1] > 1:
+                raise ModelFileError(f"{key}.z_disk", f"a disk of the z-plane inside the unit "
+                                     f"disk needs |center| + radius <= 1; got {v!r}")
         elif k == "sector_deg":
             t = _number(f"{key}.sector_deg", v, positive=True)
             if t >= 90:
@@ -249,6 +273,29 @@ def _region(key: str, value: Any) -> dict[str, Any]:
             out[k] = t
         else:
             out[k] = _number(f"{key}.{k}", v)
+    if "z_disk" in out and len(out) > 1:
+        raise ModelFileError(f"{key}.z_disk", "a region of the z-plane; it does not intersect "
+                             "with the s-plane keys disk, half_plane, sector_deg")
+    return out
+
+
+def _kalman(key: str, value: Any, model: DisturbedModel) -> dict[str, Any]:
+    """observer.kalman = { Q_w = q x q, R_v = p x p, Q_x = n x n (optional) }."""
+    sizes = {"Q_w": ("q", model.q), "R_v": ("p", model.p), "Q_x": ("n", model.n)}
+    if not isinstance(value, Mapping):
+        raise ModelFileError(key, f"must be a table {{ Q_w = ..., R_v = ..., Q_x = ... }}; got "
+                             f"{value!r:.60}")
+    for k in value:
+        if k not in sizes:
+            raise ModelFileError(f"{key}.{k}", "unknown key (known keys: Q_w, R_v, Q_x)")
+    for k in ("Q_w", "R_v"):
+        if k not in value:
+            raise ModelFileError(f"{key}.{k}", "missing required key")
+    out: dict[str, Any] = {}
+    for k, (what, size) in sizes.items():
+        if k in value:
+            out[k] = _matrix(f"{key}.{k}", value[k], rows=size, cols=size,
+                             rows_label=f"{what} = {size}", cols_label=f"{what} = {size}")
     return out
 
 
@@ -276,6 +323,7 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
     smp = sec["sampling"]
     Ts = _number("sampling.Ts", smp["Ts"], positive=True)
     method = _choice("sampling.method", smp.get("method", "zoh"), ("zoh", "foh"))
+    chain = _choice("sampling.design", smp.get("design", "sampled"), CHAINS)
     if delay > 0:
         _check_delay_on_grid(delay, Ts)
         line = round(delay / Ts) * model.m
@@ -295,7 +343,8 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
     return DesignSpec(name=pkg_name, source=source, model=model, gamma=float(gamma), R=R, r=r,
                       observer=observer, Ts=float(Ts), method=method, u_min=lims.get("u_min"),
                       u_max=lims.get("u_max"), precision=precision,
-                      description=str(top.get("description", "")), text=text, law=law)
+                      description=str(top.get("description", "")), text=text, law=law,
+                      chain=chain)
 
 
 def _model(mdl: Mapping[str, Any]) -> tuple[DisturbedModel, float]:
@@ -329,10 +378,10 @@ def _check_sizes(mats: Mapping[str, np.ndarray]) -> None:
 def _observer(obs: Mapping[str, Any], model: DisturbedModel, r: int) -> dict[str, Any]:
     """The [observer] table: exactly one of L, poles (with structure), bandwidth or region
     (with delta), checked against the augmented order l = n + (r+1) q and p."""
-    given = [k for k in ("L", "poles", "bandwidth", "region") if k in obs]
+    given = [k for k in ("L", "poles", "bandwidth", "region", "kalman") if k in obs]
     if len(given) != 1:
-        raise ModelFileError("observer", "give exactly one of L, poles, bandwidth, region; got "
-                             f"{given or 'none'}")
+        raise ModelFileError("observer", "give exactly one of L, poles, bandwidth, region, "
+                             f"kalman; got {given or 'none'}")
     if "delta" in obs and "region" not in obs:
         raise ModelFileError("observer.delta", "only applies with observer.region")
     l = model.n + (r + 1) * model.q
@@ -354,6 +403,8 @@ def _observer(obs: Mapping[str, Any], model: DisturbedModel, r: int) -> dict[str
                                          ("full", "decoupled"))}
     elif "bandwidth" in obs:
         observer = {"bandwidth": _number("observer.bandwidth", obs["bandwidth"], positive=True)}
+    elif "kalman" in obs:
+        observer = {"kalman": _kalman("observer.kalman", obs["kalman"], model)}
     else:
         observer = {"region": _region("observer.region", obs["region"]),
                     "delta": (None if "delta" not in obs else
