@@ -41,7 +41,7 @@ from ._base import CaseStudy, build_case, comparison_gains
 if TYPE_CHECKING:  # pragma: no cover
     from .._controller import Controller
     from .._simulate import SimulationResult
-    from ..observer import ESO
+    from ..observer import ESO, ObserverGain
 
 __all__ = [
     "glucose",
@@ -189,12 +189,15 @@ def observer_gain(eso: ESO, observer: str = "lmi") -> np.ndarray:
 
 
 def controllers(case: CaseStudy | None = None, *, observer: str = "lmi",
-                Ts: float = GLUCOSE_TS) -> dict[str, Controller]:
+                Ts: float = GLUCOSE_TS,
+                gain: ObserverGain | np.ndarray | None = None) -> dict[str, Controller]:
     """The controllers of Fig. 3.6 on one r = 2 ESO (FOH, period ``Ts`` min).
 
     ``"rejection"``: (3.29); ``"dobc_r0"``, ``"dobc_r2"``: (3.30) with r = 0 and r = 2
     (Thm 3.3.1, gamma = 1e-4, R = 1), all limited to u_I >= 0; ``"dobc_r2_unconstrained"``:
-    the r = 2 law without the limit.
+    the r = 2 law without the limit. ``gain`` replaces the ``observer`` gain: a discrete ESO
+    gain (``ESO.kalman(..., Ts=)``, ``lmi_observer_gain(..., Ts=)``) brings its own Ts and
+    form (then ``Ts`` must agree with it), a continuous one is discretized by FOH.
     """
     from .._controller import controller
     from ..observer import ESO
@@ -202,14 +205,15 @@ def controllers(case: CaseStudy | None = None, *, observer: str = "lmi",
     case = glucose() if case is None else case
     model = case.model
     eso = ESO(model, 2)
-    L = observer_gain(eso, observer)
+    L = observer_gain(eso, observer) if gain is None else gain
+    meth = "foh" if getattr(L, "Ts", None) is None else None  # a discrete gain: its form
     d2, K_rej, K_r0 = comparison_gains(model, _GAMMA, _R, model.Cz)
     lim = -np.asarray(case.u_op)  # u_I >= 0
     return {
-        "rejection": controller(K_rej, eso, L, u_min=lim, Ts=Ts, method="foh"),
-        "dobc_r0": controller(K_r0, eso, L, u_min=lim, Ts=Ts, method="foh"),
-        "dobc_r2": controller(d2, eso, L, u_min=lim, Ts=Ts, method="foh"),
-        "dobc_r2_unconstrained": controller(d2, eso, L, Ts=Ts, method="foh"),
+        "rejection": controller(K_rej, eso, L, u_min=lim, Ts=Ts, method=meth),
+        "dobc_r0": controller(K_r0, eso, L, u_min=lim, Ts=Ts, method=meth),
+        "dobc_r2": controller(d2, eso, L, u_min=lim, Ts=Ts, method=meth),
+        "dobc_r2_unconstrained": controller(d2, eso, L, Ts=Ts, method=meth),
     }
 
 
@@ -249,12 +253,21 @@ class GlucoseStudy:
 def run_study(*, observer: str = "lmi", case: CaseStudy | None = None,
               meals: Sequence[tuple[float, float]] = GLUCOSE_MEALS, integrator: str = "cvodes",
               rtol: float = 1e-8, atol: float = 1e-10, substeps: int = 10,
-              names: tuple[str, ...] = CONTROLLERS) -> GlucoseStudy:
-    """Simulate the day of Sec. 3.6 (nonlinear model (3.26) from steady state, meals (3.27))."""
+              names: tuple[str, ...] = CONTROLLERS,
+              gain: ObserverGain | np.ndarray | None = None) -> GlucoseStudy:
+    """Simulate the day of Sec. 3.6 (nonlinear model (3.26) from steady state, meals (3.27)).
+
+    ``gain``: an ESO gain replacing the ``observer`` one (see :func:`controllers`); the study's
+    ``observer`` then reads ``"given (<method>, Ts = ...)"``.
+    """
     from .._simulate import simulate
+    from ..observer import ObserverGain
 
     case = glucose() if case is None else case
-    ctrls = controllers(case, observer=observer)
+    ctrls = controllers(case, observer=observer, gain=gain)
+    if gain is not None:
+        observer = (f"given ({gain.method}, Ts = {gain.Ts})" if isinstance(gain, ObserverGain)
+                    else "given (continuous L)")
     unknown = set(names) - set(ctrls)
     if unknown:
         raise ModelError(f"unknown controller(s) {sorted(unknown)}; choose from {CONTROLLERS}")
