@@ -93,6 +93,58 @@ def _stein_blocks(Acl: np.ndarray, C0: np.ndarray, q: int, r: int, Ts: float) ->
     return X
 
 
+def _dare_residual(Ad: np.ndarray, Bd: np.ndarray, Qxx: np.ndarray, Nx: np.ndarray,
+                   Rd: np.ndarray, S: np.ndarray) -> float:
+    """Relative Frobenius residual of the DARE at S: ||Ad'S Ad - S - G Rb^{-1} G' + Qxx|| /
+    max(||S||, ||Qxx||), G = Ad'S Bd + Nx, Rb = Rd + Bd'S Bd."""
+    G = Ad.T @ S @ Bd + Nx
+    res = Ad.T @ S @ Ad - S - G @ np.linalg.solve(Rd + Bd.T @ S @ Bd, G.T) + Qxx
+    scale = max(float(np.linalg.norm(S)), float(np.linalg.norm(Qxx)), 1e-300)
+    return float(np.linalg.norm(res) / scale)
+
+
+def _stein(Acl: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """X with ``Acl' X Acl - X + Q = 0`` (Acl Schur): Bartels-Stewart on the complex Schur form
+    Acl = U T U^H, column by column of Y = U^H X U, ``(T_jj T^H - I) Y_j = -Q~_j - T^H sum_{k<j}
+    Y_k T_kj`` (lower triangular); accurate for eigenvalues near the unit circle, where
+    scipy's bilinear ``solve_discrete_lyapunov`` loses digits."""
+    T, U = scipy.linalg.schur(Acl.astype(complex), output="complex")
+    TH = T.conj().T
+    Qt = U.conj().T @ Q @ U
+    n = T.shape[0]
+    Y = np.zeros((n, n), dtype=complex)
+    eye = np.eye(n)
+    for j in range(n):
+        rhs = -Qt[:, j] - TH @ (Y[:, :j] @ T[:j, j])
+        Y[:, j] = scipy.linalg.solve_triangular(T[j, j] * TH - eye, rhs, lower=True)
+    X = (U @ Y @ U.conj().T).real
+    return 0.5 * (X + X.T)
+
+
+def _refine(Ad: np.ndarray, Bd: np.ndarray, Qxx: np.ndarray, Nx: np.ndarray, Rd: np.ndarray,
+            S: np.ndarray) -> tuple[np.ndarray, float]:
+    """Newton-Hewer steps (one Stein solve each: the cost of the current policy) while they
+    halve the DARE residual, as the continuous design refines its ARE: the Schur solution of
+    an ill-conditioned DARE can lose several digits (4.6e-7 at n = 200 in
+    benchmarks/bench_sampled.py; one step brings it to 8e-11)."""
+    res = _dare_residual(Ad, Bd, Qxx, Nx, Rd, S)
+    for _ in range(3):
+        if res < 1e-13:
+            break
+        try:
+            with np.errstate(all="ignore"):
+                Kx = -np.linalg.solve(Rd + Bd.T @ S @ Bd, Bd.T @ S @ Ad + Nx.T)
+                QK = Qxx + Nx @ Kx + Kx.T @ Nx.T + Kx.T @ Rd @ Kx
+                S_new = _stein(Ad + Bd @ Kx, 0.5 * (QK + QK.T))
+            res_new = _dare_residual(Ad, Bd, Qxx, Nx, Rd, S_new)
+        except (ValueError, np.linalg.LinAlgError):
+            break
+        if not np.isfinite(res_new) or res_new > 0.5 * res:
+            break
+        S, res = S_new, res_new
+    return S, res
+
+
 def sampled_gains(model: DisturbedModel, gR: np.ndarray, r: int, Ts: float) -> SampledGains:
     """The sampled-data DOBC for ``gR = gamma R`` (validated inputs; see the module docstring).
 
@@ -113,7 +165,7 @@ def sampled_gains(model: DisturbedModel, gR: np.ndarray, r: int, Ts: float) -> S
         raise DesignError(f"the sampled-data DARE at Ts = {Ts:g} has no stabilizing solution "
                           f"({exc}): the held-input pair (Ad, Bd) is not stabilizable or the "
                           "cost is degenerate at this sample time") from None
-    S = 0.5 * (S + S.T)
+    S, dare_res = _refine(Ad, Bd, Qxx, Nx, Rd, 0.5 * (S + S.T))
     Rb = Rd + Bd.T @ S @ Bd
     Kx = -np.linalg.solve(Rb, Bd.T @ S @ Ad + Nx.T)
     Acl = Ad + Bd @ Kx
@@ -124,11 +176,8 @@ def sampled_gains(model: DisturbedModel, gR: np.ndarray, r: int, Ts: float) -> S
     C0 = Qxw + Ad.T @ S @ Adw + Kx.T @ (Nw.T + Bd.T @ S @ Adw)
     X = _stein_blocks(Acl, C0, q, r, Ts)
     Kw = -np.linalg.solve(Rb, Nw.T + Bd.T @ S @ Adw + Bd.T @ X @ Awd)
-    G = Ad.T @ S @ Bd + Nx
-    res = Ad.T @ S @ Ad - S - G @ np.linalg.solve(Rb, G.T) + Qxx
-    scale = max(float(np.linalg.norm(S)), float(np.linalg.norm(Qxx)), 1e-300)
     for name, v in (("S", S), ("Kx", Kx), ("Kw", Kw), ("X", X)):
         if not np.all(np.isfinite(v)):
             raise DesignError(f"the sampled-data DOBC at Ts = {Ts:g}: {name} is not finite")
     return SampledGains(S=S, Kx=Kx, Kw=Kw, X=X, Acl=Acl, Rb=Rb,
-                        dare_residual=float(np.linalg.norm(res) / scale), Ts=float(Ts))
+                        dare_residual=dare_res, Ts=float(Ts))

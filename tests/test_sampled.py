@@ -209,6 +209,63 @@ def test_sampled_gains_tend_to_thm331_at_first_order(maglev_case):
     assert all(b < a for a, b in zip(e1, e2, strict=True))
 
 
+def held_cost(model: DisturbedModel, gR: np.ndarray, Ts: float):
+    """(Ad, Bd, Qxx, Nx, Rd): the plant with u held and the exact cost of one period,
+    int [x; u]' diag(Cz'Cz, gR) [x; u] dt, by Van Loan (expm of [[-H', Qbar], [0, H]] Ts)."""
+    n, m = model.n, model.m
+    H = np.zeros((n + m, n + m))
+    H[:n, :n], H[:n, n:] = model.A, model.Bu
+    Qbar = scipy.linalg.block_diag(model.Cz.T @ model.Cz, gR)
+    Z = np.block([[-H.T, Qbar], [np.zeros_like(H), H]]) * Ts
+    E = scipy.linalg.expm(Z)
+    Phi = E[n + m :, n + m :]
+    W = Phi.T @ E[: n + m, n + m :]
+    W = 0.5 * (W + W.T)
+    return Phi[:n, :n], Phi[:n, n:], W[:n, :n], W[:n, n:], W[n:, n:]
+
+
+def dare_residual(Ad, Bd, Qxx, Nx, Rd, S) -> float:
+    G = Ad.T @ S @ Bd + Nx
+    res = Ad.T @ S @ Ad - S - G @ np.linalg.solve(Rd + Bd.T @ S @ Bd, G.T) + Qxx
+    return float(np.linalg.norm(res) / max(np.linalg.norm(S), np.linalg.norm(Qxx)))
+
+
+@pytest.mark.parametrize("case", ["maglev", "mimo"])
+def test_sampled_dare_residual_is_the_one_assembled_here(case):
+    make, gamma, R, r, Ts = OCP_CASES[case][:5]
+    model = make()
+    design = dobsym.dobc(model, gamma, R, r=r, Ts=Ts)
+    Ad, Bd, Qxx, Nx, Rd = held_cost(model, gamma * np.atleast_2d(R), Ts)
+    mine = dare_residual(Ad, Bd, Qxx, Nx, Rd, design.S)
+    print(f"{case}: DARE residual reported {design.are_residual:.2e}, assembled here {mine:.2e}")
+    assert mine <= 1e-12 and design.are_residual <= 1e-12
+    # Kx = -(Rd + Bd'S Bd)^{-1} (Bd'S Ad + Nx'), and Acl = Ad + Bd Kx Schur
+    Kx = -np.linalg.solve(Rd + Bd.T @ design.S @ Bd, Bd.T @ design.S @ Ad + Nx.T)
+    assert np.allclose(design.Kx, Kx, rtol=1e-10, atol=1e-12 * np.abs(Kx).max())
+    assert np.abs(np.linalg.eigvals(Ad + Bd @ Kx)).max() < 1.0
+
+
+def test_sampled_dare_refined_beyond_the_schur_solution():
+    """The ill-conditioned n = 200 model of benchmarks/bench_sampled.py (||S|| ~ 3e9, cond(S)
+    ~ 4e10). Measured: scipy's solve_discrete_are alone leaves a relative residual of 4.9e-8
+    on the DARE assembled here (4.6e-7 on the library's own discretization); the design's S
+    (refined by a Newton-Hewer step) 4e-10 here (it reports 8e-11 on its own discretization:
+    the rounding of two discretizations, 1e-16 relative, shows through the conditioning)."""
+    rng = np.random.default_rng(2)
+    n = 200
+    A = rng.normal(size=(n, n)) / np.sqrt(n) - 0.5 * np.eye(n)
+    model = DisturbedModel(A, rng.normal(size=(n, 4)), rng.normal(size=(n, 4)))
+    design = dobsym.dobc(model, 1.0, r=2, Ts=0.05)
+    Ad, Bd, Qxx, Nx, Rd = held_cost(model, np.eye(4), 0.05)
+    S0 = scipy.linalg.solve_discrete_are(Ad, Bd, Qxx, Rd, s=Nx)
+    plain = dare_residual(Ad, Bd, Qxx, Nx, Rd, 0.5 * (S0 + S0.T))
+    mine = dare_residual(Ad, Bd, Qxx, Nx, Rd, design.S)
+    print(f"n = 200: DARE residual of scipy's solution {plain:.2e}, of the design's {mine:.2e} "
+          f"(reported {design.are_residual:.2e})")
+    assert mine <= 1e-9
+    assert mine <= 0.1 * plain
+
+
 # --- 2. the discrete ESO ------------------------------------------------------------------------
 
 # (model, r, Ts, s-plane poles, z-plane poles): MIMO p = 3 and p = 2, SISO p = 1; distinct poles
