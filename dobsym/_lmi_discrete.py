@@ -29,6 +29,9 @@ Remark 3.1, with the scaled, re-checked machinery of :func:`dobsym.lmi_observer_
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -49,37 +52,15 @@ class _DiscreteProblem(_Problem):
 
     def __init__(self, eso: ESO, K: np.ndarray, region: LMIRegion, Ts: float,
                  form: str) -> None:
-        import cvxpy as cp
-
-        self.eso, self.K, self.region, self.form = eso, K, region, form
+        self.form, self.Ts = form, Ts
         Phi_a, _ = augmented_zoh(eso, Ts)
         self.Ad = Phi_a
         self.Cd = eso.C if form == "predictor" else eso.C @ Phi_a
-        self.Ts = Ts
         self.Gw = zoh(eso.A, eso.Bw, Ts, what="the sampled disturbance input")[1] / Ts
-        l, p, q = eso.l, eso.p, eso.q
-        self.N, self.M = region.N, region.M
-        self.As = cp.Parameter((l, l))
-        self.Cs = cp.Parameter((p, l))
-        self.Bs = cp.Parameter((l, q))
-        self.G = cp.Parameter((l, l), PSD=True)
-        self.d = cp.Parameter(nonneg=True)
-        self.P = cp.Variable((l, l), symmetric=True)
-        self.Y = cp.Variable((l, p))
-        self.a = cp.Variable()
-        PF = self.P @ self.As - self.Y @ self.Cs
-        H = (PF - self.P) / Ts
-        h = math.sqrt(Ts)
-        La = cp.bmat([[H + H.T + 2 * self.d * self.P, self.P @ self.Bs, h * H.T],
-                      [self.Bs.T @ self.P, -np.eye(q), h * self.Bs.T @ self.P],
-                      [h * H, h * self.P @ self.Bs, -self.P]])
-        Lc = cp.kron(self.N, self.P) + cp.kron(self.M, PF) + cp.kron(self.M.T, PF.T)
-        e = self.EPS
-        cons = [0.5 * (La + La.T) << -e * np.eye(2 * l + q),
-                self.P - self.a * self.G >> 0,
-                0.5 * (Lc + Lc.T) << -e * np.eye(Lc.shape[0]),
-                self.P >> e * np.eye(l)]
-        self.prob = cp.Problem(cp.Maximize(self.a), cons)
+        super().__init__(eso, K, region)
+
+    def _needs_positive_P(self) -> bool:
+        return True
 
     def set_scaling(self, T: np.ndarray) -> None:
         T = np.asarray(T, dtype=float)
@@ -108,15 +89,15 @@ class _DiscreteProblem(_Problem):
     def _error_matrix(self, L: np.ndarray) -> np.ndarray:
         return self.Ad - L @ self.Cd
 
-    def _dissipation(self, Ps: np.ndarray, PF: np.ndarray, Bs: np.ndarray,
-                     delta: float) -> np.ndarray:
-        """The discrete (3.20a) of the module docstring, assembled (must be <= 0)."""
-        q = Bs.shape[1]
-        H = (PF - Ps) / self.Ts
+    def _dissipation(self, P: Any, PF: Any, B: Any, delta: Any,
+                     bmat: Callable[[list], Any]) -> Any:
+        """The discrete (3.20a) of the module docstring (<= 0), as :meth:`_Problem._dissipation`."""
+        q = B.shape[1]
+        H = (PF - P) / self.Ts
         h = math.sqrt(self.Ts)
-        return np.block([[H + H.T + 2 * delta * Ps, Ps @ Bs, h * H.T],
-                         [Bs.T @ Ps, -np.eye(q), h * Bs.T @ Ps],
-                         [h * H, h * Ps @ Bs, -Ps]])
+        return bmat([[H + H.T + 2 * delta * P, P @ B, h * H.T],
+                     [B.T @ P, -np.eye(q), h * B.T @ P],
+                     [h * H, h * P @ B, -P]])
 
     def _region_slack(self, Ps: np.ndarray) -> float:
         # (3.20a) must hold strictly as assembled: it is the bound. (3.20c) only implies the
@@ -174,7 +155,9 @@ def _scalings(eso: ESO, K: np.ndarray, region: LMIRegion, Ts: float,
         L0 = eso._bandwidth_gain(-math.log(min(max(z0, 1e-6), 0.999)) / Ts)[0]
         F0 = eso.discretize(L0, Ts).Phi
         G = K.T @ K / np.linalg.norm(K, 2) ** 2 + 1e-6 * np.eye(eso.l)
-        P0 = scipy.linalg.solve_discrete_lyapunov(F0.T, G)
+        with warnings.catch_warnings():  # a heuristic scaling: an ill-conditioned solve is
+            warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)  # only a worse guess
+            P0 = scipy.linalg.solve_discrete_lyapunov(F0.T, G)
         d = np.diag(P0)
         if np.all(np.isfinite(d)) and np.all(d > 0):
             out.append(1.0 / np.sqrt(d))

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
@@ -362,17 +363,19 @@ class _Problem:
         self.Y = cp.Variable((l, p))
         self.a = cp.Variable()
         PA = self.P @ self.As - self.Y @ self.Cs
-        La = cp.bmat([[PA + PA.T + 2 * self.d * self.P, self.P @ self.Bs],
-                      [self.Bs.T @ self.P, -np.eye(q)]])
+        La = self._dissipation(self.P, PA, self.Bs, self.d, cp.bmat)
         Lc = cp.kron(self.N, self.P) + cp.kron(self.M, PA) + cp.kron(self.M.T, PA.T)
         e = self.EPS
-        cons = [0.5 * (La + La.T) << -e * np.eye(l + q),
+        cons = [0.5 * (La + La.T) << -e * np.eye(La.shape[0]),
                 self.P - self.a * self.G >> 0,
                 0.5 * (Lc + Lc.T) << -e * np.eye(Lc.shape[0])]
-        if not any(isinstance(r, Disk) for r in _parts(region)):
-            # a disk block [[-r P, .], [., -r P]] < 0 already forces P > 0
+        if self._needs_positive_P():
             cons.append(self.P >> e * np.eye(l))
         self.prob = cp.Problem(cp.Maximize(self.a), cons)
+
+    def _needs_positive_P(self) -> bool:
+        # a disk block [[-r P, .], [., -r P]] < 0 already forces P > 0
+        return not any(isinstance(r, Disk) for r in _parts(self.region))
 
     def set_scaling(self, T: np.ndarray) -> None:
         e = self.eso
@@ -409,11 +412,12 @@ class _Problem:
             return status
         return self._verify(delta, status)
 
-    def _dissipation(self, Ps: np.ndarray, PA: np.ndarray, Bs: np.ndarray,
-                     delta: float) -> np.ndarray:
-        """(3.20a) assembled at a solution (scaled coordinates; must be <= 0)."""
-        q = Bs.shape[1]
-        return np.block([[PA + PA.T + 2 * delta * Ps, Ps @ Bs], [Bs.T @ Ps, -np.eye(q)]])
+    def _dissipation(self, P: Any, PA: Any, B: Any, delta: Any,
+                     bmat: Callable[[list], Any]) -> Any:
+        """(3.20a) in scaled coordinates (<= 0): with ``bmat = cvxpy.bmat`` the constraint,
+        with ``numpy.block`` its value at a solution."""
+        q = B.shape[1]
+        return bmat([[PA + PA.T + 2 * delta * P, P @ B], [B.T @ P, -np.eye(q)]])
 
     def _error_matrix(self, L: np.ndarray) -> np.ndarray:
         """The error matrix whose eigenvalues must lie in the region: A_bar - L C_bar."""
@@ -433,7 +437,7 @@ class _Problem:
         except np.linalg.LinAlgError:
             return "not_positive_definite"
         PA = Ps @ As - Ys @ Cs
-        La = self._dissipation(Ps, PA, Bs, delta)
+        La = self._dissipation(Ps, PA, Bs, delta, np.block)
         Lc = np.kron(self.N, Ps) + np.kron(self.M, PA) + np.kron(self.M.T, PA.T)
         # certified alpha: P - a Ks^T Ks >= 0  <=>  a <= 1 / lambda_max(Ks P^-1 Ks^T)
         W = scipy.linalg.solve_triangular(ch, self.Ks.T, lower=True)
