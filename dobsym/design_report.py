@@ -25,7 +25,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -192,10 +192,7 @@ def _response_figure(res: DesignResult, path: Path) -> Path:
     how = (f"delayed design model (5.1), h = {m.delay:g}" if m.delay else "design model (2.8)")
     fig.suptitle(f"{spec.name}: sampled closed loop ({spec.chain} chain), disturbance step "
                  f"response\n({how}, {ctrl.describe().title})")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, (), path)
 
 
 def _pole_figure(res: DesignResult, path: Path) -> Path:
@@ -240,13 +237,7 @@ def _pole_figure(res: DesignResult, path: Path) -> Path:
     a2.set_xlabel("Re z")
     a2.set_ylabel("Im z")
     a2.set_title(f"sampled closed loop (Ts = {Ts:g})")
-    for ax in (a1, a2):
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, (a1, a2), path)
 
 
 def _chains_figure(res: DesignResult, path: Path) -> Path:
@@ -271,13 +262,7 @@ def _chains_figure(res: DesignResult, path: Path) -> Path:
     a2.set_xlabel("t (time unit of A)")
     a1.set_title(f"{spec.name}: the design chains on the design model, unit step in w1 "
                  f"(Ts = {spec.Ts:g})")
-    for ax in (a1, a2):
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, (a1, a2), path)
 
 
 def report_plots(res: DesignResult, folder: Path) -> list[Path]:
@@ -414,3 +399,16 @@ def report_markdown(res: DesignResult) -> str:
                      f"{v.tolerance_rel:.3g}), {'passed' if v.passed else 'FAILED'}.")
     lines.append("")
     return "\n".join(lines)
+
+
+def _save(fig: Any, axes: Any, path: Path) -> Path:
+    """Grid and legend on ``axes``, tight layout, write ``path`` (110 dpi), close the figure."""
+    import matplotlib.pyplot as plt
+
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
