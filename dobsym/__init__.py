@@ -5,7 +5,7 @@ Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order E
 (Lemma 3.4.1), the DOBP (Thm 5.2.1) and the stability certificate (Thm 4.2.1).
 """
 
-from . import examples, lmi
+from . import examples, lmi, noise
 from ._controller import (
     Controller,
     Description,
@@ -116,6 +116,7 @@ __all__ = [
     "linearize",
     "rejection_gain",
     "lmi",
+    "noise",
     "ObserverLMI",
     "ObserverGain",
     "Disk",

@@ -3,7 +3,7 @@
 :func:`build_loop` turns a validated :class:`LoopSpec` (the plant's right-hand side, the
 coordinate maps, the controller, the sampling) into one CasADi Function per sampling period,
 
-    closed_loop_step: (s, t_k) -> (s_next, sample, quad),
+    closed_loop_step: (s, t_k[, v_k][, w_k][, p]) -> (s_next, sample, quad),
 
 the plant integrated over the period (CVODES, or RK4 written out in SX) with the held input
 composed with the controller's ``step``; ``s`` is the loop state ``[x; eta; u buffer]``, ``sample``
@@ -11,6 +11,13 @@ the signals recorded at t_k and ``quad`` the integrals of the cost (2.9) over th
 state that leaves its bounds or becomes non-finite freezes the loop (the integrator is no
 longer called). With RK4 the step is one expanded SX Function, which can be JIT-compiled to C
 (:func:`jit`). :func:`run_loop` repeats it by ``mapaccum`` in chunks, straight into numpy.
+
+The optional inputs exist only when used (a run without noise or parameters builds today's
+two-input step): ``v_k`` the measurement noise added to y_k before the controller sees it
+(then quantized where the noise model says so), ``w_k`` the process noise added to the
+exogenous input d over the period, both drawn for the whole grid before the run; ``p`` the
+plant parameters, a constant input (the same column at every step), so one compiled loop
+serves every parameter set.
 """
 
 from __future__ import annotations
@@ -66,6 +73,24 @@ class LoopSpec:
     method: str  # "cvodes" or "rk"
     cvodes: dict[str, Any] = field(default_factory=dict)
     substeps: int = 10
+    noise: bool = False  # a per-step input v_k (measurement noise)
+    process_noise: bool = False  # a per-step input w_k (added to d)
+    quantize: np.ndarray | None = None  # per measured output: step (0: not quantized)
+
+    @property
+    def npar(self) -> int:
+        return int(self.plant.param_values.size)
+
+    def inputs(self) -> list[tuple[str, int]]:
+        """The optional inputs after (s, t_k): name and size."""
+        out = []
+        if self.noise:
+            out.append(("v_k", self.controller.eso.p))
+        if self.process_noise:
+            out.append(("w_k", self.nd))
+        if self.npar:
+            out.append(("p", self.npar))
+        return out
 
     @property
     def nx(self) -> int:
@@ -119,6 +144,7 @@ class Loop:
     compiled: bool
     compile_time: float
     loops: dict[int, ca.Function]
+    inputs: tuple[str, ...] = ()  # the optional inputs after (s, t_k), in order
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,9 +260,40 @@ def jit(fn: ca.Function, compiler: str) -> tuple[ca.Function, dict[int, ca.Funct
 
 
 
-def _plant_dae(spec: LoopSpec, xs: ca.SX, ua: ca.SX, t: ca.SX) -> tuple[ca.SX, ca.SX]:
-    """The plant's x' = rhs(x, u_op + u, d(t)) and the cost quadratures (2.9) at (x, u)."""
-    args = [xs, ca.DM(spec.plant.u_op) + ua] + ([spec.exogenous(t)] if spec.nd else [])
+def _extra_syms(spec: LoopSpec, kind: Any) -> dict[str, Any]:
+    """Symbols (SX or MX, ``kind``) of the optional inputs, by name."""
+    return {name: kind.sym(name, size) for name, size in spec.inputs()}
+
+
+def _measured(spec: LoopSpec, X: Any, ex: dict[str, Any]) -> Any:
+    """What the controller sees: measure(x) + v_k, quantized where asked."""
+    y = spec.measure(X)
+    if "v_k" in ex:
+        y = y + ex["v_k"]
+    if spec.quantize is not None:
+        q = spec.quantize
+        y = ca.vertcat(*[q[i] * ca.floor(y[i] / q[i] + 0.5) if q[i] > 0 else y[i]
+                         for i in range(q.size)])
+    return y
+
+
+def _disturbance(spec: LoopSpec, t: Any, ex: dict[str, Any]) -> Any:
+    d = spec.exogenous(t)
+    return d + ex["w_k"] if "w_k" in ex else d
+
+
+def _dae_params(ex: dict[str, Any]) -> list[Any]:
+    return [ex[k] for k in ("w_k", "p") if k in ex]
+
+
+def _plant_dae(spec: LoopSpec, xs: ca.SX, ua: ca.SX, t: ca.SX,
+               ex: dict[str, Any]) -> tuple[ca.SX, ca.SX]:
+    """The plant's x' = rhs(x, u_op + u, d(t) [+ w][, p]) and the cost quadratures (2.9)."""
+    args: list[Any] = [xs, ca.DM(spec.plant.u_op) + ua]
+    if spec.nd:
+        args.append(_disturbance(spec, t, ex))
+    if "p" in ex:
+        args.append(ex["p"])
     z = spec.output(xs)
     quad = ca.vertcat(z**2, ua**2, ca.mtimes([ua.T, ca.DM(spec.R), ua]), ua)
     return spec.plant.rhs(*args), quad
@@ -250,7 +307,8 @@ def _alive(spec: LoopSpec, X: ca.MX) -> ca.MX:
     return ca.mmin(ca.logic_and(finite, inside))
 
 
-def _continuous_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, ca.MX, Sequence[ca.MX], ca.MX]:
+def _continuous_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, dict[str, ca.MX], ca.MX,
+                                              Sequence[ca.MX]]:
     """A continuous controller integrated together with the plant over one output period."""
     ctrl = spec.controller
     rhs_c, out_c = ctrl.rhs, ctrl.output  # type: ignore[attr-defined]  # a continuous Controller
@@ -259,26 +317,30 @@ def _continuous_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, ca.MX, Sequence[ca.M
     tau, t0s, hs = ca.SX.sym("tau"), ca.SX.sym("t0"), ca.SX.sym("h")
     u_cmd = out_c(eta_s)
     ua = _sat(u_cmd, *spec.actuator)
-    xdot, quad = _plant_dae(spec, xs, ua, t0s + hs * tau)
-    dae = {"x": ca.vertcat(xs, eta_s), "p": ca.vertcat(t0s, hs), "t": tau,
-           "ode": hs * ca.vertcat(xdot, rhs_c(eta_s, spec.measure(xs), u_cmd)),
+    ex_s = _extra_syms(spec, ca.SX)
+    xdot, quad = _plant_dae(spec, xs, ua, t0s + hs * tau, ex_s)
+    dae = {"x": ca.vertcat(xs, eta_s), "p": ca.vertcat(t0s, hs, *ex_s.values()), "t": tau,
+           "ode": hs * ca.vertcat(xdot, rhs_c(eta_s, _measured(spec, xs, ex_s), u_cmd)),
            "quad": hs * quad}
     seg = segment(dae, spec.method, spec.cvodes, spec.substeps)
     ns = nx + l
     S, tk = ca.MX.sym("s", ns), ca.MX.sym("t_k")
+    ex = _extra_syms(spec, ca.MX)
     X, E = S[:nx], S[nx:]
     u_k = out_c(E)
     Xm, Tm = ca.MX.sym("xi", ns), ca.MX.sym("t0")
-    res = seg(x0=Xm, p=ca.vertcat(Tm, spec.period))
-    integ = ca.Function("advance", [Xm, Tm], [res["xf"], res["qf"]])
-    hold = ca.Function("hold", [Xm, Tm], [Xm, ca.MX.zeros(spec.nquad)])
-    s_next, qk = _guard(spec.method, integ, hold, _alive(spec, X), S, tk)
-    samp = ca.vertcat(spec.measure(X), u_k, _sat(u_k, *spec.actuator), E, spec.output(X),
-                      spec.exogenous(tk), _alive(spec, X))
-    return S, tk, s_next, [samp, qk], X
+    exm = list(_extra_syms(spec, ca.MX).values())
+    res = seg(x0=Xm, p=ca.vertcat(Tm, spec.period, *exm))
+    integ = ca.Function("advance", [Xm, Tm, *exm], [res["xf"], res["qf"]])
+    hold = ca.Function("hold", [Xm, Tm, *exm], [Xm, ca.MX.zeros(spec.nquad)])
+    s_next, qk = _guard(spec.method, integ, hold, _alive(spec, X), S, tk, *ex.values())
+    samp = ca.vertcat(_measured(spec, X, ex), u_k, _sat(u_k, *spec.actuator), E,
+                      spec.output(X), _disturbance(spec, tk, ex), _alive(spec, X))
+    return S, tk, ex, s_next, [samp, qk]
 
 
-def _sampled_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, ca.MX, Sequence[ca.MX], ca.MX]:
+def _sampled_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, dict[str, ca.MX], ca.MX,
+                                           Sequence[ca.MX]]:
     """A sampled controller: the plant integrated with the held (delayed) input over one
     period, then the controller ``step``. Loop state ``[x; eta; u_{k-D-1}, ..., u_{k-1}]``."""
     ctrl = spec.controller
@@ -287,46 +349,52 @@ def _sampled_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, ca.MX, Sequence[ca.MX],
     nx, m, ns_c = spec.nx, spec.m, ctrl.state_size
     xs, ua_s = ca.SX.sym("x", nx), ca.SX.sym("ua", m)
     tau, t0s, hs = ca.SX.sym("tau"), ca.SX.sym("t0"), ca.SX.sym("h")
-    xdot, quad = _plant_dae(spec, xs, ua_s, t0s + hs * tau)
-    dae = {"x": xs, "p": ca.vertcat(ua_s, t0s, hs), "t": tau, "ode": hs * xdot,
-           "quad": hs * quad}
+    ex_s = _extra_syms(spec, ca.SX)
+    xdot, quad = _plant_dae(spec, xs, ua_s, t0s + hs * tau, ex_s)
+    dae = {"x": xs, "p": ca.vertcat(ua_s, t0s, hs, *_dae_params(ex_s)), "t": tau,
+           "ode": hs * xdot, "quad": hs * quad}
     seg = segment(dae, spec.method, spec.cvodes, spec.substeps)
     D, frac = spec.delay_split
     period = spec.period
     S, tk = ca.MX.sym("s", nx + ns_c + (D + 1) * m), ca.MX.sym("t_k")
+    ex = _extra_syms(spec, ca.MX)
     X, E = S[:nx], S[nx:nx + ns_c]
     B = ca.reshape(S[nx + ns_c:], m, D + 1)  # column j: u_{k-D-1+j}
-    y_k = spec.measure(X)
+    y_k = _measured(spec, X, ex)
     eta_next, u_k = step(E, y_k, B[:, D])
     eta_hat_k = estimate(E, y_k, B[:, D])  # type: ignore[misc]  # set with step
     u_main = B[:, 1] if D >= 1 else u_k
     segs = [(B[:, 0], frac), (u_main, period - frac)] if frac > 0 else [(u_main, period)]
     Xm, Tm = ca.MX.sym("xi", nx), ca.MX.sym("t0")
     Us = [ca.MX.sym(f"u{i}", m) for i in range(len(segs))]
+    exd = {k: v for k, v in _extra_syms(spec, ca.MX).items() if k != "v_k"}
     qi: ca.MX | float
     xi, qi, t_seg = Xm, 0, Tm
     for (_, h_seg), Ui in zip(segs, Us, strict=True):
-        res = seg(x0=xi, p=ca.vertcat(_sat(Ui, *spec.actuator), t_seg, h_seg))
+        res = seg(x0=xi, p=ca.vertcat(_sat(Ui, *spec.actuator), t_seg, h_seg,
+                                      *_dae_params(exd)))
         xi, qi, t_seg = res["xf"], qi + res["qf"], t_seg + h_seg
-    integ = ca.Function("advance", [Xm, Tm, *Us], [xi, qi])
-    hold = ca.Function("hold", [Xm, Tm, *Us], [Xm, ca.MX.zeros(spec.nquad)])
+    integ = ca.Function("advance", [Xm, Tm, *Us, *exd.values()], [xi, qi])
+    hold = ca.Function("hold", [Xm, Tm, *Us, *exd.values()], [Xm, ca.MX.zeros(spec.nquad)])
     alive = _alive(spec, X)
-    x_next, qk = _guard(spec.method, integ, hold, alive, X, tk, *[u for u, _ in segs])
+    x_next, qk = _guard(spec.method, integ, hold, alive, X, tk, *[u for u, _ in segs],
+                        *[ex[k] for k in exd])
     B_next = ca.horzcat(B[:, 1:], u_k) if D >= 1 else u_k
     s_next = ca.if_else(alive, ca.vertcat(x_next, eta_next, ca.vec(B_next)), S)
     samp = ca.vertcat(y_k, u_k, _sat(segs[0][0], *spec.actuator), eta_hat_k, spec.output(X),
-                      spec.exogenous(tk), alive)
-    return S, tk, s_next, [samp, qk], X
+                      _disturbance(spec, tk, ex), alive)
+    return S, tk, ex, s_next, [samp, qk]
 
 
 def build_loop(spec: LoopSpec, compiler: str | None) -> tuple[Loop, str | None]:
     """One sampling step of the closed loop as a CasADi Function (JIT-compiled with
     ``compiler`` when given: RK4 only). Returns the loop and why compilation failed (None)."""
-    S, tk, s_next, (samp, qk), _ = (_continuous_step(spec) if spec.continuous
-                                    else _sampled_step(spec))
-    step_f = ca.Function("closed_loop_step", [S, tk], [s_next, samp, qk],
-                         ["s", "t_k"], ["s_next", "sample", "quad"])
-    sample_f = ca.Function("closed_loop_sample", [S, tk], [samp], ["s", "t_k"], ["sample"])
+    S, tk, ex, s_next, (samp, qk) = (_continuous_step(spec) if spec.continuous
+                                     else _sampled_step(spec))
+    ins, names = [S, tk, *ex.values()], ["s", "t_k", *ex]
+    step_f = ca.Function("closed_loop_step", ins, [s_next, samp, qk], names,
+                         ["s_next", "sample", "quad"])
+    sample_f = ca.Function("closed_loop_sample", ins, [samp], names, ["sample"])
     if spec.method == "rk":  # all explicit: one SX Function per step (no virtual-machine calls)
         step_f = step_f.expand()
     t_compile, why = 0.0, None
@@ -335,11 +403,11 @@ def build_loop(spec: LoopSpec, compiler: str | None) -> tuple[Loop, str | None]:
         step_f, loops, t_compile, why = jit(step_f, compiler)
     return Loop(step=step_f, sample=sample_f, size=int(S.numel()), nquad=spec.nquad,
                 compiled=compiler is not None and why is None, compile_time=t_compile,
-                loops=loops), why
+                loops=loops, inputs=tuple(ex)), why
 
 
-def _chunk(loop: Loop, nk: int, s_k: np.ndarray, t_row: np.ndarray,
-           nsmp: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _chunk(loop: Loop, nk: int, s_k: np.ndarray, t_row: np.ndarray, nsmp: int,
+           extra: Sequence[np.ndarray] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``nk`` steps through a FunctionBuffer straight into numpy (a DM output would be
     converted element by element). CasADi's layout is column-major, so an (nk, rows)
     C-ordered array is the (rows, nk) output, time-major. RuntimeError if the integrator
@@ -350,27 +418,29 @@ def _chunk(loop: Loop, nk: int, s_k: np.ndarray, t_row: np.ndarray,
     buf, evaluate = loop.loops[nk].buffer()
     # ignores: casadi's stub wants (buffer, size) where its typemap takes a memoryview,
     # and numpy's stub gives ndarray __buffer__ only for Python >= 3.12
-    for i, a in enumerate((s_k, t_row)):
+    for i, a in enumerate((s_k, t_row, *extra)):
         buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
     for i, a in enumerate((S_c, smp_c, q_c)):
         buf.set_res(i, memoryview(a))  # type: ignore[call-arg, arg-type]
     evaluate()
     if buf.ret() != 0:  # rerun through the ordinary call to get the error message
-        loop.loops[nk](s_k, t_row)
+        loop.loops[nk](s_k, t_row, *[ca.DM(a.T) for a in extra])
         raise RuntimeError("the integrator failed")
     return S_c, smp_c, q_c
 
 
 def _replay(loop: Loop, s_k: np.ndarray, ts: np.ndarray,
-            parts: tuple[list, list, list]) -> None:
-    """Step by step from ``s_k`` until the integrator fails (the chunk that failed)."""
+            parts: tuple[list, list, list], extra: Sequence[np.ndarray] = ()) -> None:
+    """Step by step from ``s_k`` until the integrator fails (the chunk that failed);
+    ``extra`` the optional inputs of these steps, one row per step."""
     st_parts, smp_parts, q_parts = parts
     s_d = ca.DM(s_k)
-    for t in ts:
+    for j, t in enumerate(ts):
+        args = [ca.DM(a[j]) for a in extra]
         try:
-            s_n, smp, qq = loop.step(s_d, t)
+            s_n, smp, qq = loop.step(s_d, t, *args)
         except RuntimeError:
-            smp_parts.append(np.array(loop.sample(s_d, t)))
+            smp_parts.append(np.array(loop.sample(s_d, t, *args)))
             return
         smp_parts.append(np.array(smp))
         q_parts.append(np.array(qq))
@@ -378,11 +448,26 @@ def _replay(loop: Loop, s_k: np.ndarray, ts: np.ndarray,
         st_parts.append(np.array(s_d))
 
 
-def run_loop(loop: Loop, s0: np.ndarray, t_grid: np.ndarray) -> LoopRun:
+def _rows(name: str, a: np.ndarray, n: int) -> np.ndarray:
+    """An optional input as n rows (a constant vector repeated)."""
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 1:  # a constant input (the parameters)
+        return np.ascontiguousarray(np.broadcast_to(a, (n, a.size)))
+    if a.shape[0] < n:
+        raise ValueError(f"{name}: {a.shape[0]} rows for {n} instants")
+    return np.ascontiguousarray(a[:n])
+
+
+def run_loop(loop: Loop, s0: np.ndarray, t_grid: np.ndarray,
+             inputs: dict[str, np.ndarray] | None = None) -> LoopRun:
     """Run the loop from ``s0`` over ``t_grid`` (N + 1 instants) by mapaccum over chunks of at
     most 2000 steps (building one mapaccum over a very long horizon costs more than running
-    it); the run stops after a chunk with a dead state, or where the integrator failed."""
+    it); the run stops after a chunk with a dead state, or where the integrator failed.
+
+    ``inputs`` gives the loop's optional inputs by name: ``v_k``/``w_k`` an (N + 1, size)
+    array (one row per instant), ``p`` a vector (the same at every step)."""
     N = len(t_grid) - 1
+    rows = [_rows(name, (inputs or {})[name], N + 1) for name in loop.inputs]
     t_loop = time.perf_counter()
     failure: str | None = None
     parts: tuple[list, list, list] = ([s0[:, None]], [], [])
@@ -394,10 +479,10 @@ def run_loop(loop: Loop, s0: np.ndarray, t_grid: np.ndarray) -> LoopRun:
         nk = min(C, N - k0)
         try:
             S_c, smp_c, q_c = _chunk(loop, nk, s_k, np.ascontiguousarray(t_grid[k0:k0 + nk]),
-                                     nsmp)
+                                     nsmp, [np.ascontiguousarray(r[k0:k0 + nk]) for r in rows])
         except RuntimeError as exc:
             failure = str(exc).strip().splitlines()[-1]
-            _replay(loop, s_k, t_grid[k0:k0 + nk], parts)
+            _replay(loop, s_k, t_grid[k0:k0 + nk], parts, [r[k0:k0 + nk] for r in rows])
             break
         for part, arr in zip(parts, (S_c, smp_c, q_c), strict=True):
             part.append(arr.T)
@@ -409,5 +494,7 @@ def run_loop(loop: Loop, s0: np.ndarray, t_grid: np.ndarray) -> LoopRun:
     states, samples = np.hstack(parts[0]), np.hstack(parts[1])
     quads = np.hstack(parts[2]) if parts[2] else np.zeros((loop.nquad, 0))
     if failure is None and not dead:
-        samples = np.hstack([samples, np.array(loop.sample(ca.DM(states[:, -1]), t_grid[-1]))])
+        last = [ca.DM(r[N]) for r in rows]
+        samples = np.hstack([samples, np.array(loop.sample(ca.DM(states[:, -1]), t_grid[-1],
+                                                           *last))])
     return LoopRun(states=states, samples=samples, quads=quads, failure=failure, run_time=t_run)

@@ -52,6 +52,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from . import noise as _noise
 from ._controller_base import SampledController, check_controller, limits
 from ._simloop import LoopRun, LoopSpec, build_loop, resolve_compiler, run_loop
 from ._validation import as_matrix, as_vector, check_choice, check_int, check_positive
@@ -323,6 +324,7 @@ class _Run:
     r: int
     q: int
     notes: dict[str, Any] = field(default_factory=dict)
+    inputs: dict[str, np.ndarray] = field(default_factory=dict)  # the loop's optional inputs
 
 
 def _resolve_plant(plant: object, m: int, *, x_op: ArrayLike | None, u_op: ArrayLike | None,
@@ -430,12 +432,23 @@ def _setup(plant: object, controller: object, opts: IntegratorOptions,
                          "numpy instead of casadi operations?)")
     delay = ctrl.model.delay if pl.delay is None else pl.delay
     period, t_grid = _grid(ctrl, kw["t_final"], kw["dt"], delay)
+    inputs: dict[str, np.ndarray] = {}
+    v, steps = _noise.draw("noise", kw["noise"], eso.p, t_grid.size)
+    w, _ = _noise.draw("process_noise", kw["process_noise"], pl.nd, t_grid.size, quantize=False)
+    for name, a in (("v_k", v), ("w_k", w)):
+        if a is not None:
+            inputs[name] = a
+    if pl.param_values.size:
+        inputs["p"] = pl.param_vector(kw["params"])
+    elif kw["params"] is not None:
+        pl.param_vector(kw["params"])  # refuses the names
     spec = LoopSpec(plant=pl, measure=meas, output=outp, exogenous=d_f,
                     controller=ctrl, actuator=actuator, R=R_, period=period, delay=delay,
                     bounds=(lo_b, hi_b), method="cvodes" if opts.method == "cvodes" else "rk",
-                    cvodes=opts.cvodes, substeps=opts.substeps)
+                    cvodes=opts.cvodes, substeps=opts.substeps, noise=v is not None,
+                    process_noise=w is not None, quantize=steps)
     return _Run(spec=spec, names=names, x0=x_init, t_grid=t_grid, gamma=gamma_,
-                time_unit=kw["time_unit"], n=eso.n, r=eso.r, q=eso.q)
+                time_unit=kw["time_unit"], n=eso.n, r=eso.r, q=eso.q, inputs=inputs)
 
 
 def _initial_state(run: _Run, eta_hat0: ArrayLike | None, u_prev: ArrayLike | None) -> np.ndarray:
@@ -445,6 +458,10 @@ def _initial_state(run: _Run, eta_hat0: ArrayLike | None, u_prev: ArrayLike | No
     e0 = None if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l)
     up0 = np.zeros(m) if u_prev is None else as_vector("u_prev", u_prev, size=m)
     y0 = np.array(spec.measure(ca.DM(run.x0))).reshape(-1)
+    if "v_k" in run.inputs:  # what the controller sees at t = 0
+        y0 = _noise.quantize(y0 + run.inputs["v_k"][0], spec.quantize)
+    elif spec.quantize is not None:
+        y0 = _noise.quantize(y0, spec.quantize)
     eta0 = ctrl.initial_state(e0, u_prev=up0, y0=y0)
     return np.concatenate([run.x0, eta0, np.tile(up0, spec.buffer_size)])
 
@@ -557,6 +574,9 @@ def simulate(
     substeps: int = 10,
     compile: bool | str = False,
     time_unit: str = "s",
+    noise: object = None,
+    process_noise: object = None,
+    params: Mapping[str, float] | None = None,
 ) -> SimulationResult:
     """Simulate a nonlinear plant in closed loop with an ESO + DOBC controller (3.17).
 
@@ -611,6 +631,18 @@ def simulate(
         (``result.diagnostics["compiled"]`` tells). Only with ``integrator="rk"``.
     time_unit : str
         Label of the time axis in plots.
+    noise : dobsym.noise model or sequence of them, optional
+        Measurement noise: one model for all measured outputs (independent samples per
+        output) or one per output (:class:`~dobsym.noise.White`, :class:`~dobsym.noise.AR1`,
+        :class:`~dobsym.noise.Sequence`, :class:`~dobsym.noise.Quantized`). Drawn for the
+        whole grid before the run (seeded: the same seeds give the same run, bit for bit)
+        and added to y_k before the controller sees it; ``result.y`` is that noisy
+        measurement. Continuous controllers see v_k held over each output period.
+    process_noise : dobsym.noise model or sequence of them, optional
+        Noise added to the plant's exogenous input d, held over each period (not Quantized).
+    params : mapping, optional
+        Values of the plant's parameters (``NonlinearPlant(params=...)``) for this run,
+        replacing the nominal ones; the compiled loop is the same for every value.
 
     Returns
     -------
@@ -632,14 +664,15 @@ def simulate(
         "t_final": t_final, "x0": x0, "exogenous": exogenous, "measure": measure,
         "output": output, "x_op": x_op, "u_op": u_op, "actuator_min": actuator_min,
         "actuator_max": actuator_max, "bounds": bounds, "state_names": state_names,
-        "gamma": gamma, "R": R, "dt": dt, "time_unit": time_unit})
+        "gamma": gamma, "R": R, "dt": dt, "time_unit": time_unit, "noise": noise,
+        "process_noise": process_noise, "params": params})
     loop, why = build_loop(run.spec, opts.compiler)
     if why is not None:
         warnings.warn(f"compile: could not JIT-compile the loop ({why}); running it "
                       "uncompiled", RuntimeWarning, stacklevel=2)
     s0 = _initial_state(run, eta_hat0, u_prev)
     t_built = time.perf_counter()
-    raw = run_loop(loop, s0, run.t_grid)
+    raw = run_loop(loop, s0, run.t_grid, run.inputs)
     return _collect(run, raw, {
         "integrator": opts.describe(), "compiled": loop.compiled,
         "build_time": t_built - t_start - loop.compile_time,

@@ -11,22 +11,30 @@ A :class:`NonlinearPlant` bundles what :func:`dobsym.simulate` needs of the real
   coordinates — the measurement fed to the controller and the controlled output of the
   cost (2.9); when omitted, ``Cy (x - x_op)`` and ``Cz (x - x_op)`` of the controller's design
   model (which then needs as many states as the plant);
-* optionally ``delay`` (the plant's input delay h; default: the design model's) and
-  ``state_names`` (for messages).
+* optionally ``delay`` (the plant's input delay h; default: the design model's),
+  ``state_names`` (for messages) and ``params``: named plant parameters.
+
+Parametric plants: with ``params`` (a mapping name -> nominal value) the right-hand side takes
+the parameter vector as its *last* input, ``p = [params[name] for name in params]`` in the
+mapping's order: ``rhs: (x, u, d, p) -> x'`` or ``(x, u, p) -> x'``. The simulator compiles
+the loop once with ``p`` symbolic and feeds its value at run time
+(``simulate(..., params={name: value})`` overrides the nominal values), so one compiled loop
+serves every parameter set. ``measure`` and ``output`` do not depend on ``p``.
 
 Every thesis case study (:class:`dobsym.examples.CaseStudy`) is a NonlinearPlant.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from ._validation import as_vector, check_instance
+from ._validation import as_vector, check_finite, check_instance
 from .errors import ArgumentTypeError, ModelError
 
 __all__ = ["NonlinearPlant", "symbolic_map"]
@@ -65,6 +73,9 @@ class NonlinearPlant:
         Input delay h >= 0 of the plant; None: the controller's design model's ``delay``.
     state_names : sequence of str, optional
         One name per state (default ``x[0]``, ``x[1]``, ...).
+    params : mapping of str to float, optional
+        Named plant parameters and their nominal values; ``rhs`` then takes ``p`` (one entry
+        per name, in this order) as its last input.
 
     Examples
     --------
@@ -84,15 +95,26 @@ class NonlinearPlant:
     output: ca.Function | Callable[[Any], Any] | None = None
     delay: float | None = None
     state_names: tuple[str, ...] | None = None
+    params: Mapping[str, float] | None = None
+
+    def _parametric(self) -> bool:
+        """Whether ``rhs`` takes the parameter vector ``p`` (its last input)."""
+        return self.params is not None
 
     def __post_init__(self) -> None:
         f = self.rhs
         if not isinstance(f, ca.Function):
             raise ArgumentTypeError(f"rhs must be a casadi.Function (x, u[, d]) -> xdot; got "
                                     f"{type(f).__name__}")
-        if f.n_in() not in (2, 3) or f.n_out() < 1:
-            raise ModelError(f"rhs must have inputs (x, u[, d]) and output xdot; got "
+        npar = _check_params(self) if self._parametric() else 0
+        if f.n_in() - int(self._parametric()) not in (2, 3) or f.n_out() < 1:
+            want = ("(x, u[, d], p) (p: the params)" if self._parametric()
+                    else "(x, u[, d])")
+            raise ModelError(f"rhs must have inputs {want} and output xdot; got "
                              f"{f.n_in()} inputs and {f.n_out()} outputs")
+        if self._parametric() and f.numel_in(f.n_in() - 1) != npar:
+            raise ModelError(f"params: rhs's last input p must have {npar} entries (one per "
+                             f"parameter); got {f.numel_in(f.n_in() - 1)}")
         nx, m = f.numel_in(0), f.numel_in(1)
         if f.numel_out(0) != nx:
             raise ModelError(f"rhs: its output xdot must have {nx} entries (nx = {nx}); got "
@@ -137,18 +159,62 @@ class NonlinearPlant:
     @property
     def nd(self) -> int:
         """Number of exogenous inputs d (0 for ``(x, u) -> x'``)."""
-        return int(self.rhs.numel_in(2)) if self.rhs.n_in() == 3 else 0
+        return int(self.rhs.numel_in(2)) if self.rhs.n_in() - self._parametric() == 3 else 0
+
+    @property
+    def param_values(self) -> np.ndarray:
+        """The nominal parameter vector p (empty for a plant without parameters)."""
+        if not self._parametric() or self.params is None:
+            return np.zeros(0)
+        return np.array([float(v) for v in self.params.values()])
+
+    def param_vector(self, overrides: Mapping[str, float] | None) -> np.ndarray:
+        """p with ``overrides`` (name -> value) replacing nominal values; unknown names are
+        refused naming them."""
+        p = self.param_values
+        if overrides is None:
+            return p
+        if not isinstance(overrides, Mapping):
+            raise ArgumentTypeError(f"params must be a mapping name -> value; got "
+                                    f"{type(overrides).__name__}")
+        names = list(self.params or {}) if self._parametric() else []
+        unknown = sorted(str(k) for k in overrides if k not in names)
+        if unknown:
+            known = ", ".join(names) if names else "none: the plant has no parameters"
+            raise ModelError(f"params: unknown plant parameter(s) {', '.join(unknown)} "
+                             f"(known: {known})")
+        for k, v in overrides.items():
+            p[names.index(k)] = check_finite(f"params[{k!r}]", v)
+        return p
 
     def with_(self, **changes: Any) -> NonlinearPlant:
         """A plain :class:`NonlinearPlant` with some fields replaced (validated anew)."""
         fields = {k: getattr(self, k) for k in ("rhs", "x_op", "u_op", "measure", "output",
-                                                 "delay", "state_names")}
+                                                 "delay", "state_names", "params")}
+        if not self._parametric():
+            fields["params"] = None
         unknown = set(changes) - set(fields)
         if unknown:
             raise ArgumentTypeError(f"unknown NonlinearPlant field(s): "
                                     f"{', '.join(sorted(unknown))}")
         fields.update({k: v for k, v in changes.items() if v is not None})
         return NonlinearPlant(**fields)
+
+
+def _check_params(plant: NonlinearPlant) -> int:
+    """Validate ``plant.params`` (names -> finite nominal values), store it read-only and
+    return the number of parameters."""
+    params = plant.params
+    if not isinstance(params, Mapping):
+        raise ArgumentTypeError(f"params must be a mapping name -> nominal value; got "
+                                f"{type(params).__name__}")
+    clean: dict[str, float] = {}
+    for k, v in params.items():
+        if not isinstance(k, str):
+            raise ModelError(f"params: names must be strings; got {k!r}")
+        clean[k] = check_finite(f"params[{k!r}]", v)
+    object.__setattr__(plant, "params", MappingProxyType(clean))
+    return len(clean)
 
 
 def as_plant(plant: object) -> NonlinearPlant:

@@ -20,7 +20,7 @@ LAYERS: dict[str, int] = {
     "errors": 0, "_validation": 0, "_linalg": 0, "_version": 0,
     "templates": 0,  # package data: the C templates (codegen/templates in the source tree)
     # 1: model
-    "model": 1, "plant": 1,
+    "model": 1, "plant": 1, "noise": 1,
     # 2: design
     "_dobc": 2, "preview": 2, "ocp": 2, "observer": 2, "lmi": 2, "predictor": 2,
     "stability": 2, "_placement": 2, "_dobc_sampled": 2, "_discrete_eso": 2,

@@ -171,6 +171,28 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
                                                   actuator_min=[NAN]), "actuator_min"),
     "simulate kind": (lambda e: dobsym.simulate(e["plant"], "pid", t_final=0.1),
                       "controller"),
+    "simulate noise kind": (lambda e: dobsym.simulate(e["plant"], e["ctrl"], t_final=0.1,
+                                                      noise="white"), "noise"),
+    "simulate noise count": (lambda e: dobsym.simulate(
+        e["plant"], e["ctrl"], t_final=0.1, noise=[dobsym.noise.White(0.1)] * 2), "noise"),
+    "simulate noise short": (lambda e: dobsym.simulate(
+        e["plant"], e["ctrl"], t_final=0.1, noise=dobsym.noise.Sequence(np.zeros(5))), "noise"),
+    "simulate process_noise": (lambda e: dobsym.simulate(
+        e["plant"], e["ctrl"], t_final=0.1, process_noise=dobsym.noise.White(0.1)),
+        "process_noise"),
+    "simulate params unknown": (lambda e: dobsym.simulate(e["plant"], e["ctrl"], t_final=0.1,
+                                                          params={"mass": 2.0}), "params"),
+    "simulate params kind": (lambda e: dobsym.simulate(e["plant"], e["ctrl"], t_final=0.1,
+                                                       params=[2.0]), "params"),
+    "White std": (lambda e: dobsym.noise.White(-1.0), "std"),
+    "White seed": (lambda e: dobsym.noise.White(1.0, seed=1.5), "seed"),
+    "AR1 corr": (lambda e: dobsym.noise.AR1(1.0, 1.0), "corr"),
+    "Sequence samples": (lambda e: dobsym.noise.Sequence([[NAN]]), "samples"),
+    "Quantized step": (lambda e: dobsym.noise.Quantized(0.0), "step"),
+    "NonlinearPlant params": (lambda e: dobsym.NonlinearPlant(e["plant"], params={"a": 1.0}),
+                              "params"),
+    "NonlinearPlant params value": (lambda e: dobsym.NonlinearPlant(
+        _scalar_f(), params={"a": NAN}), "params"),
     "IntegratorOptions option": (lambda e: dobsym.IntegratorOptions(substeps=0), "substeps"),
     "generate_c option": (lambda e: dobsym.generate_c(e["ctrl"], e["tmp"] / "a",
                                                       precision="half"), "precision"),

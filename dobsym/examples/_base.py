@@ -44,8 +44,16 @@ class CaseStudy(NonlinearPlant):
     g, h : casadi.Function
         Measured and controlled outputs ``x -> y`` and ``x -> z`` (absolute coordinates).
     rhs, plant : casadi.Function
-        The simulation plant ``(x, u, d) -> x'`` where ``d`` are the known exogenous inputs of
-        the scenario (rail velocity, meal glucose appearance, ...), unknown to the controller.
+        The simulation plant: ``plant`` is ``(x, u, d) -> x'`` at the table values, where ``d``
+        are the known exogenous inputs of the scenario (rail velocity, meal glucose
+        appearance, ...), unknown to the controller. When the case study is built with
+        symbolic parameters (``nominal`` set: MAGLEV, glucose), ``rhs`` is ``(x, u, d, p) ->
+        x'`` with ``p`` the values of ``params`` in order, so that
+        ``simulate(case, ..., params={"m_c": 1200.0})`` runs the plant with other table
+        values through the same compiled loop (the design model stays the nominal one);
+        otherwise ``rhs`` is ``plant``.
+    nominal : casadi.Function or None
+        The plant at the table values when ``rhs`` is parametric (then ``plant``).
     x_op, u_op, w_op : ndarray
         Operating point (absolute coordinates); the design model is in deviations from it.
     linearization : Linearization
@@ -61,11 +69,16 @@ class CaseStudy(NonlinearPlant):
     w_op: np.ndarray
     linearization: Linearization
     description: str = ""
+    nominal: ca.Function | None = None
+
+    def _parametric(self) -> bool:
+        return self.nominal is not None
 
     @property
     def plant(self) -> ca.Function:
-        """The simulation plant ``(x, u, d) -> x'`` (the same Function as ``rhs``)."""
-        return self.rhs
+        """The simulation plant ``(x, u, d) -> x'`` at the table values (``rhs`` itself when
+        the case study has no symbolic parameters)."""
+        return self.rhs if self.nominal is None else self.nominal
 
 
 def build_case(
@@ -81,14 +94,19 @@ def build_case(
     delay: float = 0.0,
     description: str = "",
     tol: float = 1e-9,
+    parametric: ca.Function | None = None,
 ) -> CaseStudy:
+    """The case study of ``f`` linearized at (x_op, u_op); ``parametric`` (optional) the
+    plant ``(x, u, d, p) -> x'`` with ``p`` the values of ``params`` in order (``plant`` is
+    then its value at the table values)."""
     w_op = np.zeros(f.numel_in(2))
     lin = linearize(f, x_op, u_op, w_op, g=g, h=h, delay=delay, tol=tol)
     for a in (x_op, u_op, w_op):
         a.flags.writeable = False
     xop = ca.DM(x_op)
     return CaseStudy(
-        rhs=plant,
+        rhs=plant if parametric is None else parametric,
+        nominal=None if parametric is None else plant,
         x_op=x_op,
         u_op=u_op,
         measure=lambda x: g(x) - g(xop),

@@ -138,6 +138,10 @@ def glucose(**overrides: float) -> CaseStudy:
     f = ca.Function("glucose_f", [x, u, w], [_rhs(x, u, w, p)], ["x", "u", "w"], ["xdot"])
     plant = ca.Function("glucose_plant", [x, u, d], [_rhs(x, u, d, p)], ["x", "u", "d"],
                         ["xdot"])
+    P = ca.SX.sym("p", len(p))  # Table 3.2 as symbols, in the order of GLUCOSE_PARAMS
+    p_sym = dict(zip(p, ca.vertsplit(P), strict=True))
+    plant_p = ca.Function("glucose_plant_p", [x, u, d, P], [_rhs(x, u, d, p_sym)],
+                          ["x", "u", "d", "p"], ["xdot"])
     g = ca.Function("glucose_g", [x], [x[3]], ["x"], ["y"])
     h = ca.Function("glucose_h", [x], [x[3]], ["x"], ["z"])
     x_op, u_op = _equilibrium(p)
@@ -145,7 +149,7 @@ def glucose(**overrides: float) -> CaseStudy:
         "glucose", p, f, g, h, plant, x_op, u_op,
         description="Glucose (thesis Sec. 3.6, Table 3.2): x = v - v(0), u = u_I - u_I(0), "
         "time in minutes",
-        tol=1e-12,
+        tol=1e-12, parametric=plant_p,
     )
 
 

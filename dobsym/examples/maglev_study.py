@@ -118,6 +118,10 @@ def maglev(**overrides: float) -> CaseStudy:
     d = ca.SX.sym("d", 1)
     f = ca.Function("maglev_f", [x, u, w], [_rhs(x, u, 0, p) + w], ["x", "u", "w"], ["xdot"])
     plant = ca.Function("maglev_plant", [x, u, d], [_rhs(x, u, d, p)], ["x", "u", "d"], ["xdot"])
+    P = ca.SX.sym("p", len(p))  # Table 3.1 as symbols, in the order of MAGLEV_PARAMS
+    p_sym = dict(zip(p, ca.vertsplit(P), strict=True))
+    plant_p = ca.Function("maglev_plant_p", [x, u, d, P], [_rhs(x, u, d, p_sym)],
+                          ["x", "u", "d", "p"], ["xdot"])
     g = ca.Function("maglev_g", [x], [x], ["x"], ["y"])  # y = [I, z_dot, gap]
     h = ca.Function("maglev_h", [x], [x], ["x"], ["z"])  # z = x (Cz = I_3)
     x_op = np.array([p["I_0"], 0.0, p["G_0"]])
@@ -125,7 +129,7 @@ def maglev(**overrides: float) -> CaseStudy:
     return build_case(
         "maglev", p, f, g, h, plant, x_op, u_op,
         description="MAGLEV (thesis Sec. 3.5, Table 3.1): x = [dI, z_dot, d(gap)], u = dV_c",
-        tol=1e-9,
+        tol=1e-9, parametric=plant_p,
     )
 
 
