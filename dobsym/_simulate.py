@@ -102,7 +102,9 @@ class SimulationResult:
     x : ndarray (N+1, nx)
         Plant state, absolute (plant) coordinates.
     y : ndarray (N+1, p)
-        Measurements fed to the controller (model coordinates).
+        Measurements fed to the controller (model coordinates; with ``noise``, noisy).
+    y_true : ndarray (N+1, p)
+        The noise-free measurement ``measure(x)`` (``y`` itself in a run without noise).
     u : ndarray (N+1, m)
         Input applied to the plant from ``t[k]`` on, model coordinates (after the actuator
         limits and the input delay); the plant receives ``u_op + u``.
@@ -154,6 +156,11 @@ class SimulationResult:
     state_names: tuple[str, ...]
     time_unit: str = "s"
     diagnostics: Mapping[str, object] = field(default_factory=lambda: MappingProxyType({}))
+    y_true: np.ndarray = None  # type: ignore[assignment]  # None: y (set in __post_init__)
+
+    def __post_init__(self) -> None:
+        if self.y_true is None:
+            object.__setattr__(self, "y_true", self.y)
 
     @property
     def u_abs(self) -> np.ndarray:
@@ -432,21 +439,13 @@ def _setup(plant: object, controller: object, opts: IntegratorOptions,
                          "numpy instead of casadi operations?)")
     delay = ctrl.model.delay if pl.delay is None else pl.delay
     period, t_grid = _grid(ctrl, kw["t_final"], kw["dt"], delay)
-    inputs: dict[str, np.ndarray] = {}
-    v, steps = _noise.draw("noise", kw["noise"], eso.p, t_grid.size)
-    w, _ = _noise.draw("process_noise", kw["process_noise"], pl.nd, t_grid.size, quantize=False)
-    for name, a in (("v_k", v), ("w_k", w)):
-        if a is not None:
-            inputs[name] = a
-    if pl.param_values.size:
-        inputs["p"] = pl.param_vector(kw["params"])
-    elif kw["params"] is not None:
-        pl.param_vector(kw["params"])  # refuses the names
+    inputs, steps = _noise.loop_inputs(pl, eso.p, t_grid.size, kw["noise"],
+                                       kw["process_noise"], kw["params"])
     spec = LoopSpec(plant=pl, measure=meas, output=outp, exogenous=d_f,
                     controller=ctrl, actuator=actuator, R=R_, period=period, delay=delay,
                     bounds=(lo_b, hi_b), method="cvodes" if opts.method == "cvodes" else "rk",
-                    cvodes=opts.cvodes, substeps=opts.substeps, noise=v is not None,
-                    process_noise=w is not None, quantize=steps)
+                    cvodes=opts.cvodes, substeps=opts.substeps, noise="v_k" in inputs,
+                    process_noise="w_k" in inputs, quantize=steps)
     return _Run(spec=spec, names=names, x0=x_init, t_grid=t_grid, gamma=gamma_,
                 time_unit=kw["time_unit"], n=eso.n, r=eso.r, q=eso.q, inputs=inputs)
 
@@ -495,6 +494,16 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _y_true(run: _Run, raw: LoopRun, K_rows: int) -> np.ndarray | None:
+    """measure(x) at the kept samples when the controller saw a noisy or quantized y (None:
+    it saw that, and ``y_true`` is ``y``)."""
+    spec = run.spec
+    if not spec.noise and spec.quantize is None:
+        return None
+    X = raw.states[:spec.nx, :K_rows]
+    return _ro(np.array(spec.measure.map(X.shape[1])(X)).T)
+
+
 def _collect(run: _Run, raw: LoopRun, diagnostics: dict[str, object]) -> SimulationResult:
     """The result of the kept samples; SimulationDiverged if the run stopped early."""
     spec = run.spec
@@ -518,6 +527,7 @@ def _collect(run: _Run, raw: LoopRun, diagnostics: dict[str, object]) -> Simulat
         x_op=_ro(spec.plant.x_op), u_op=_ro(spec.plant.u_op), Ts=spec.controller.Ts,
         metrics=MappingProxyType(metrics), state_names=run.names, time_unit=run.time_unit,
         diagnostics=MappingProxyType(diagnostics),
+        y_true=_y_true(run, raw, K_rows),  # type: ignore[arg-type]  # None: y
     )
     if raw.failure is not None or k_stop is not None:
         raise _diverged(run, result, raw.failure, K_rows)

@@ -21,6 +21,7 @@ Seeds go to ``numpy.random.default_rng(seed)``; ``seed=None`` draws fresh entrop
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from collections.abc import Sequence as _Seq
 from dataclasses import dataclass
 
@@ -29,8 +30,9 @@ from numpy.typing import ArrayLike
 
 from ._validation import check_finite, check_positive
 from .errors import ArgumentTypeError, ModelError
+from .plant import NonlinearPlant
 
-__all__ = ["AR1", "NoiseModel", "Quantized", "Sequence", "White", "draw", "quantize"]
+__all__ = ["AR1", "NoiseModel", "Quantized", "Sequence", "White", "draw", "loop_inputs", "quantize"]
 
 
 def _seed(seed: object) -> int | None:
@@ -171,6 +173,24 @@ def draw(name: str, spec: object, p: int, n: int, *,
     if np.any(steps > 0) and not quantize:
         raise ModelError(f"{name} cannot be Quantized (quantization is for measurements)")
     return np.ascontiguousarray(v), (steps if np.any(steps > 0) else None)
+
+
+def loop_inputs(plant: NonlinearPlant, p: int, n: int, noise: object, process_noise: object,
+                params: Mapping[str, float] | None,
+                ) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """The optional inputs of the simulation loop for ``n`` instants: ``v_k`` (measurement
+    noise, ``p`` outputs), ``w_k`` (process noise on d), ``p`` (the parameter vector with the
+    overrides ``params``), each present only when used; and the quantization steps."""
+    inputs: dict[str, np.ndarray] = {}
+    v, steps = draw("noise", noise, p, n)
+    w, _ = draw("process_noise", process_noise, plant.nd, n, quantize=False)
+    for name, a in (("v_k", v), ("w_k", w)):
+        if a is not None:
+            inputs[name] = a
+    pvec = plant.param_vector(params)  # refuses unknown names
+    if pvec.size:
+        inputs["p"] = pvec
+    return inputs, steps
 
 
 def quantize(y: np.ndarray, steps: np.ndarray | None) -> np.ndarray:

@@ -116,6 +116,9 @@ def test_the_controller_sees_the_noisy_measurement(motor):
     for k in range(1, n):
         v1[k] = 0.8 * v1[k - 1] + 2e-3 * np.sqrt(1 - 0.64) * e[k]
     np.testing.assert_allclose(res.y - res.x @ CY.T, np.column_stack([v0, v1]), atol=1e-15)
+    np.testing.assert_allclose(res.y_true, res.x @ CY.T, atol=1e-15)
+    clean = _run(motor)
+    assert clean.y_true is clean.y
 
 
 def test_quantized_measurement_is_on_the_grid(motor):
@@ -166,6 +169,12 @@ def test_noise_with_cvodes_and_a_continuous_controller(motor):
     d = simulate(f, cont, t_final=0.2, dt=1e-3, x0=[0.01, 0.0, 0.0],
                  measure=lambda x: ca.mtimes(ca.DM(CY), x) + 1e-3)
     np.testing.assert_allclose(c.x, d.x, rtol=1e-8, atol=1e-12)
+    # process noise in the continuous loop: a constant sequence is a constant exogenous d
+    w = np.array([0.002, -0.01])
+    e = simulate(f, cont, t_final=0.2, dt=1e-3, x0=[0.01, 0.0, 0.0],
+                 process_noise=Sequence(np.tile(w, (201, 1))))
+    g = simulate(f, cont, t_final=0.2, dt=1e-3, x0=[0.01, 0.0, 0.0], exogenous=w)
+    np.testing.assert_allclose(e.x, g.x, rtol=1e-8, atol=1e-12)
 
 
 def test_quantized_process_noise_is_refused(motor):

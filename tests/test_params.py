@@ -132,6 +132,11 @@ def test_a_plant_with_its_own_parameters():
     c = simulate(plant2, ctl, t_final=2.0, x0=[1.0, 0.0], params={"k": 3.5})
     d = simulate(_linear(3.5), ctl, t_final=2.0, x0=[1.0, 0.0])
     np.testing.assert_allclose(c.x, d.x, rtol=1e-12, atol=1e-14)
+    # a continuous controller integrated with the plant
+    cont = dobsym.controller(dobsym.dobc(ctl.model, gamma=1.0, r=0), ctl.eso, ctl.L)
+    e = simulate(plant, cont, t_final=2.0, dt=0.01, x0=[1.0, 0.0], params={"k": 3.5})
+    f2 = simulate(_linear(3.5), cont, t_final=2.0, dt=0.01, x0=[1.0, 0.0])
+    np.testing.assert_allclose(e.x, f2.x, rtol=1e-10, atol=1e-13)
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
