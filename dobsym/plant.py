@@ -86,6 +86,11 @@ class NonlinearPlant:
     ...                              u_op=[2.0])
     >>> tank.nx, tank.m, tank.nd
     (1, 1, 0)
+    >>> a = ca.SX.sym("p", 1)  # the outflow coefficient as a parameter: rhs (x, u, p)
+    >>> tank_a = dobsym.NonlinearPlant(ca.Function("f", [x, u, a], [-a * ca.sqrt(x) + u]),
+    ...                                x_op=[4.0], u_op=[2.0], params={"a": 1.0})
+    >>> tank_a.nd, list(tank_a.params), tank_a.param_vector({"a": 0.5})
+    (0, ['a'], array([0.5]))
     """
 
     rhs: ca.Function
