@@ -18,6 +18,7 @@ from ._controller import (
 from ._dobc import DOBC, dobc, rejection_gain
 from ._simulate import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
 from ._version import __version__ as __version__
+from .campaigns import CampaignResult, campaign
 from .codegen import CPackage, generate_c
 from .errors import (
     ArgumentTypeError,
@@ -149,6 +150,8 @@ __all__ = [
     "NonlinearPlant",
     "SimulationDiverged",
     "SimulationResult",
+    "CampaignResult",
+    "campaign",
     "simulate",
     "ClosedLoop",
     "CoupledLoop",

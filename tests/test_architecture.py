@@ -29,6 +29,7 @@ LAYERS: dict[str, int] = {
     "_controller_base": 3, "_controller": 3,
     # 4: engine: simulation, C generation and verification
     "_simloop": 4, "_simulate": 4, "codegen": 4, "verify": 4,
+    "campaigns": 4,
     # 5: the design job
     "design_schema": 5, "design_job": 5, "design_report": 5, "design_io": 5,
     # 6: the thesis case studies

@@ -1,0 +1,209 @@
+"""Campaigns (issue 14 item 3): many closed loops on one compiled loop. Each campaign run is
+checked against a separate ``simulate`` call with the same arguments (MAGLEV, thesis Sec. 3.5;
+a DC motor that is not a thesis example), the thread and Dask engines against each other, a
+diverging run, and the on-disk cache across an interruption."""
+
+from __future__ import annotations
+
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import dobsym
+from dobsym import DobsymError, campaign, simulate
+from dobsym.examples import maglev
+from dobsym.examples.maglev_study import controllers as maglev_controllers
+from dobsym.noise import White
+from dobsym.observer import ESO
+
+# a DC motor (position, speed, current), not a thesis example; the input gain ku and the
+# speed damping b are parameters (nominal 2 and 10)
+A = np.array([[0.0, 1.0, 0.0], [0.0, -10.0, 1.0], [0.0, -0.02, -2.0]])
+BU = np.array([[0.0], [0.0], [2.0]])
+BW = np.array([[0.0, 0.0], [-100.0, 0.0], [0.0, 2.0]])
+CY = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+CZ = np.array([[1.0, 0.0, 0.0]])
+TS = 1e-3
+MOTOR_KW = {"t_final": 0.2, "x0": [0.01, 0.0, 0.0], "integrator": "rk", "substeps": 4}
+
+
+@pytest.fixture(scope="module")
+def motor():
+    x, u, d, p = ca.SX.sym("x", 3), ca.SX.sym("u", 1), ca.SX.sym("d", 2), ca.SX.sym("p", 2)
+    Ap = ca.DM(A) + ca.vertcat(ca.SX(1, 3), ca.horzcat(0, 10.0 - p[1], 0), ca.SX(1, 3))
+    rhs = ca.mtimes(Ap, x) + ca.vertcat(0, 0, p[0] * u) + ca.mtimes(ca.DM(BW), d)
+    plant = dobsym.NonlinearPlant(ca.Function("dc_motor", [x, u, d, p], [rhs]),
+                                  params={"ku": 2.0, "b": 10.0})
+    model = dobsym.DisturbedModel(A, BU, BW, CY, CZ)
+    design = dobsym.dobc(model, gamma=1.0, r=0)
+    eso = ESO(model, 0)
+    L = eso.place([-40.0, -45.0, -50.0, -55.0, -60.0]).L
+    return plant, dobsym.controller(design, eso, L, Ts=TS, certify=False)
+
+
+@pytest.fixture(scope="module")
+def mag():
+    case = maglev()
+    return case, maglev_controllers(case)["dobc_r2"]
+
+
+def _same_as_simulate(res, i, sim):
+    for name, value in sim.metrics.items():
+        np.testing.assert_allclose(res.metrics[name][i], value, rtol=1e-12, atol=1e-15)
+    for k in ("x", "u", "y", "z"):
+        np.testing.assert_allclose(res.traces[i][k], getattr(sim, k), rtol=1e-12, atol=1e-15)
+
+
+def test_maglev_campaign_is_separate_simulate_calls(mag):
+    case, ctl = mag
+    m0 = case.params["m_c"]
+    P = [{"m_c": m0 * f} for f in (0.9, 1.0, 1.1)]
+    res = campaign(case, ctl, t_final=0.2, exogenous=0.05, params=P, keep_traces=range(3),
+                   chunk=2, workers=2)
+    assert list(res.status) == ["ok"] * 3
+    np.testing.assert_array_equal(res.params["m_c"], [p["m_c"] for p in P])
+    for i, p in enumerate(P):
+        _same_as_simulate(res, i, simulate(case, ctl, t_final=0.2, exogenous=0.05, params=p))
+    assert len(set(res.metrics["cost"])) == 3  # the parameter did reach the plant
+
+
+def test_dc_motor_grid_of_params_and_seeds_is_separate_simulate_calls(motor):
+    plant, ctl = motor
+    P = [{"b": 8.0}, {"b": 12.0, "ku": 2.5}]
+    V = [White(1e-3, seed=s) for s in (1, 2, 3)]
+    res = campaign(plant, ctl, params=P, noise=V, grid=True, keep_traces=range(6), chunk=4,
+                   **MOTOR_KW)
+    assert len(res) == 6 and res.ok.all()
+    np.testing.assert_array_equal(res.index["params"], [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(res.index["noise"], [0, 1, 2, 0, 1, 2])
+    for i in range(6):
+        sim = simulate(plant, ctl, params=P[i // 3], noise=V[i % 3], **MOTOR_KW)
+        _same_as_simulate(res, i, sim)
+    # paired (not grid): one entry each per run
+    paired = campaign(plant, ctl, params=[P[0], P[1]], noise=[V[0], V[2]], **MOTOR_KW)
+    np.testing.assert_array_equal(paired.metrics["cost"], res.metrics["cost"][[0, 5]])
+
+
+def test_threads_and_dask_give_identical_metrics(motor):
+    distributed = pytest.importorskip("distributed")
+    plant, ctl = motor
+    P = [{"b": b} for b in np.linspace(8.0, 12.0, 8)]
+    V = [White(1e-3, seed=s) for s in range(8)]  # 8 x 8 = 64 runs
+    kw = dict(params=P, noise=V, grid=True, chunk=8, **MOTOR_KW)
+    threads = campaign(plant, ctl, engine="threads", workers=2, **kw)
+    # in-process workers (processes=False): process workers take several seconds to start here
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        dask = campaign(plant, ctl, engine="dask", client=client, **kw)
+    assert len(threads) == len(dask) == 64 and threads.ok.all() and dask.ok.all()
+    assert set(threads.metrics) == set(dask.metrics)
+    for name in threads.metrics:
+        np.testing.assert_array_equal(threads.metrics[name], dask.metrics[name])
+
+
+def test_a_diverging_run_is_reported_and_the_others_complete(motor):
+    plant, ctl = motor
+    # ku = -2 reverses the input: positive feedback; |x[0]| reaches 0.0165 by 0.2 s (0.01 at
+    # the nominal ku), so it leaves the bound 0.015
+    P = [{"ku": 2.0}, {"ku": -2.0}, {"ku": 2.2}]
+    res = campaign(plant, ctl, params=P, bounds={0: (-0.015, 0.015)}, chunk=1, **MOTOR_KW)
+    assert list(res.status) == ["ok", "diverged", "ok"]
+    assert "diverged" in res.reasons[1] and "x[0]" in res.reasons[1]
+    assert res.reasons[0] == res.reasons[2] == ""
+    assert np.isnan(res.metrics["cost"][1]) and np.isfinite(res.metrics["cost"][[0, 2]]).all()
+    with pytest.raises(dobsym.SimulationDiverged):
+        simulate(plant, ctl, params=P[1], bounds={0: (-0.015, 0.015)}, **MOTOR_KW)
+    # a run whose own arguments are bad fails alone, with its reason
+    bad = campaign(plant, ctl, params=P[:2] + [{"nope": 1.0}], **MOTOR_KW)
+    assert bad.status[2] == "failed" and "nope" in bad.reasons[2]
+
+
+def test_an_interrupted_campaign_resumes_without_recomputing(motor, tmp_path, monkeypatch):
+    plant, ctl = motor
+    import dobsym.campaigns as camp
+
+    calls: list[list[int]] = []
+    real = camp._run_chunk
+
+    def counting(job, runs, path):
+        calls.append(list(runs))
+        return real(job, runs, path)
+
+    monkeypatch.setattr(camp, "_run_chunk", counting)
+    P = [{"b": b} for b in np.linspace(8.0, 12.0, 8)]
+    kw = dict(params=P, noise=[White(1e-3, seed=s) for s in range(8)], chunk=2, workers=1,
+              keep_traces=[1, 6], cache_dir=tmp_path, **MOTOR_KW)
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(done, total):
+        if done == 2:
+            raise Stop
+
+    with pytest.raises(Stop):
+        campaign(plant, ctl, progress=stop_after_two, **kw)
+    (folder,) = list(tmp_path.iterdir())  # one folder, created by dobsym
+    finished = sorted(folder.glob("*.json"))
+    assert len(finished) >= 2
+    stamps = {f: f.stat().st_mtime_ns for f in finished}
+    calls.clear()
+    seen = []
+    res = campaign(plant, ctl, progress=lambda d, t: seen.append((d, t)), **kw)
+    assert len(calls) == 4 - len(finished)  # only the chunks not on disk
+    assert res.diagnostics["chunks_cached"] == len(finished)
+    assert {f: f.stat().st_mtime_ns for f in finished} == stamps
+    assert seen[-1] == (4, 4)
+    assert all(f.suffix in (".json", ".npz") for f in folder.iterdir())
+    fresh = campaign(plant, ctl, **{**kw, "cache_dir": None})
+    for name in fresh.metrics:
+        np.testing.assert_array_equal(res.metrics[name], fresh.metrics[name])
+    for i in (1, 6):
+        np.testing.assert_array_equal(res.traces[i]["x"], fresh.traces[i]["x"])
+    calls.clear()
+    campaign(plant, ctl, **kw)  # all cached
+    assert calls == []
+    # other arguments, other key: nothing reused
+    other = campaign(plant, ctl, **{**kw, "params": P[::-1]})
+    assert other.diagnostics["chunks_cached"] == 0
+
+
+def test_quantiles_pandas_and_plot(motor, monkeypatch):
+    plant, ctl = motor
+    P = [{"b": b} for b in np.linspace(8.0, 12.0, 5)]
+    res = campaign(plant, ctl, params=P, **MOTOR_KW)
+    qs = res.quantiles((0.1, 0.5), metrics=["cost"])
+    np.testing.assert_array_equal(qs["cost"], np.quantile(res.metrics["cost"], [0.1, 0.5]))
+    with pytest.raises(dobsym.ModelError, match="q must"):
+        res.quantiles((1.5,))
+    pd = pytest.importorskip("pandas")
+    df = res.to_pandas()
+    assert isinstance(df, pd.DataFrame) and len(df) == 5
+    np.testing.assert_array_equal(df["param:b"], res.params["b"])
+    np.testing.assert_array_equal(df["cost"], res.metrics["cost"])
+    monkeypatch.setitem(sys.modules, "pandas", None)
+    with pytest.raises(DobsymError, match="pandas"):
+        res.to_pandas()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    fig = res.plot(["cost", "peak_u[0]"])
+    assert len([ax for ax in fig.axes if ax.get_visible()]) == 2
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_user_metrics_and_missing_dask(motor, monkeypatch):
+    plant, ctl = motor
+    res = campaign(plant, ctl, params=[{"b": 9.0}, {"b": 11.0}],
+                   metrics=lambda r: {"final_x0": r.x[-1, 0]}, **MOTOR_KW)
+    sim = simulate(plant, ctl, params={"b": 11.0}, **MOTOR_KW)
+    assert list(res.metrics) == ["final_x0"]
+    assert res.metrics["final_x0"][1] == sim.x[-1, 0]
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(DobsymError, match="dask"):
+        campaign(plant, ctl, engine="dask", client=object(), **MOTOR_KW)
