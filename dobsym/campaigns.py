@@ -10,8 +10,10 @@ samples ``v_k``/``w_k`` are inputs of the step, not part of it.
 Runs are grouped in chunks (``chunk`` runs each); a chunk is the unit of parallel work (a thread
 of the pool, or one Dask task) and of the cache: with ``cache_dir`` each finished chunk is
 written to ``cache_dir/dobsym_campaign_<key>/chunk_<i>.json`` (+ ``.npz`` for kept traces),
-``key`` a hash of the campaign's numeric inputs, and a restarted campaign reads the chunks it
-finds instead of recomputing them. Only the per-run metrics are kept (memory bounded), the
+``key`` a hash of the campaign's numeric inputs (each run's serialized loop step, initial
+state, grid, drawn noise and parameter vector, the cost weight) and of the ``metrics`` function
+(its name and code, not the values it closes over), and a restarted campaign reads the chunks
+it finds instead of recomputing them. Only the per-run metrics are kept (memory bounded), the
 traces only of the runs in ``keep_traces``.
 """
 
@@ -325,8 +327,11 @@ def _chunk_keys(job: _Job, chunks: list[list[int]], t_final: float) -> list[str]
     """One key per chunk: the hash of the campaign's inputs and of the chunk's runs (their
     loop step, initial state, grid and drawn noise and parameter samples)."""
     head = hashlib.sha256()
+    code = getattr(job.metrics, "__code__", None)
     _digest({"t_final": t_final, "metrics": getattr(job.metrics, "__qualname__", None),
              "module": getattr(job.metrics, "__module__", None),
+             "code": None if code is None else (code.co_code, repr(code.co_consts),
+                                                code.co_names),
              "keep": sorted(job.keep), "opts": repr(job.opts)}, head)
     keys = []
     for c, runs in enumerate(chunks):
@@ -340,7 +345,8 @@ def _chunk_keys(job: _Job, chunks: list[list[int]], t_final: float) -> list[str]
                 continue
             step = job.loop(i, run).step
             h.update(hashlib.sha256(step.serialize().encode()).digest())
-            _digest({"inputs": run.inputs, "t": run.t_grid,
+            _digest({"inputs": run.inputs, "t": run.t_grid, "gamma": run.gamma,
+                     "names": run.names, "unit": run.time_unit,
                      "s0": _initial_state(run, kw.get("eta_hat0"), kw.get("u_prev"))}, h)
         keys.append(h.hexdigest())
     return keys

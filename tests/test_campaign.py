@@ -207,3 +207,37 @@ def test_user_metrics_and_missing_dask(motor, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)
     with pytest.raises(DobsymError, match="dask"):
         campaign(plant, ctl, engine="dask", client=object(), **MOTOR_KW)
+
+
+def test_the_loop_is_built_once_per_scenario(motor, monkeypatch):
+    plant, ctl = motor
+    import dobsym.campaigns as camp
+
+    built = []
+    real = camp.build_loop
+
+    def counting(spec, compiler):
+        built.append(spec)
+        return real(spec, compiler)
+
+    monkeypatch.setattr(camp, "build_loop", counting)
+    P = [{"b": b} for b in (8.0, 10.0, 12.0)]
+    V = [White(1e-3, seed=s) for s in (1, 2)]
+    res = campaign(plant, ctl, params=P, noise=V, grid=True, chunk=2, workers=2, **MOTOR_KW)
+    assert res.ok.all() and len(res) == 6 and len(built) == 1
+    built.clear()
+    S = [{"exogenous": [0.0, 0.0]}, {"exogenous": [1e-3, 0.0]}]  # d is part of the step
+    res = campaign(plant, ctl, params=P, scenarios=S, grid=True, **MOTOR_KW)
+    assert res.ok.all() and len(res) == 6 and len(built) == 2
+
+
+def test_the_cache_key_sees_the_metrics_and_the_weights(motor, tmp_path):
+    plant, ctl = motor
+    kw = dict(params=[{"b": 9.0}, {"b": 11.0}], cache_dir=tmp_path, **MOTOR_KW)
+    a = campaign(plant, ctl, metrics=lambda r: {"m": r.x[-1, 0]}, **kw)
+    b = campaign(plant, ctl, metrics=lambda r: {"m": r.u[-1, 0]}, **kw)
+    assert b.diagnostics["chunks_cached"] == 0 and a.metrics["m"][0] != b.metrics["m"][0]
+    c = campaign(plant, ctl, gamma=2.0, **kw)
+    d = campaign(plant, ctl, gamma=3.0, **kw)
+    assert d.diagnostics["chunks_cached"] == 0 and c.metrics["cost"][0] != d.metrics["cost"][0]
+    assert campaign(plant, ctl, gamma=3.0, **kw).diagnostics["chunks_cached"] == 1
