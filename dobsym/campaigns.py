@@ -383,7 +383,7 @@ def _ship(job: _Job, client: Any) -> _Job | str:
     """What a Dask task receives: the job itself when it pickles, else (all workers in this
     process, ``LocalCluster(processes=False)``) a token of the in-process registry."""
     try:
-        pickle.dumps(job)
+        pickle.loads(pickle.dumps(job))  # a round trip: some objects dump but do not load
         return job
     except Exception as exc:
         workers = client.scheduler_info().get("workers", {})
@@ -504,7 +504,10 @@ def campaign(
     engine : {"threads", "dask"}
         A thread pool of ``workers`` threads (default: the CPU count), or Dask distributed on
         ``client`` (a ``distributed.Client``; ``pip install 'dobsym[dask]'``). Both run the
-        same function per chunk and give the same results bit for bit.
+        same function per chunk and give the same results bit for bit. Dask workers in other
+        processes need a plant and controller that pickle (today's models and plants do not:
+        an ArgumentTypeError says so); in-process workers (``LocalCluster(processes=False)``)
+        share them through a registry of this process.
     chunk : int
         Runs per chunk (the unit of parallel work and of the cache).
     cache_dir : path, optional
