@@ -51,6 +51,7 @@ Three studies, each returning a :class:`StudyTable` (rows of dicts and a Markdow
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -331,7 +332,7 @@ def glucose_kalman_gain(eso: ESO, Ts: float | None = None) -> ObserverGain:
 
     p = GLUCOSE_PARAMS
     grams = max(g for _, g in GLUCOSE_MEALS)
-    d_peak = grams / (p["V_G"] * p["tau_m"] * np.e)  # peak of (3.27), mg/dl/min
+    d_peak = grams / (p["V_G"] * p["tau_m"] * math.e)  # peak of (3.27), mg/dl/min
     q = (d_peak / p["tau_m"] ** 3) ** 2 * p["tau_m"]
     return eso.kalman(np.array([[q]]), np.array([[GLUCOSE_CGM_SD**2]]),
                       Ts=GLUCOSE_TS if Ts is None else Ts, form="current")
