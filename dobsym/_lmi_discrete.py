@@ -39,9 +39,10 @@ from numpy.typing import ArrayLike
 
 from ._discrete_eso import FORMS, augmented_zoh
 from ._linalg import zoh
+from ._lmi_search import _solve
 from ._validation import as_matrix, check_choice, check_instance, check_positive
 from .errors import ArgumentTypeError, DesignError, ModelError, OptionError
-from .lmi import Disk, LMIRegion, ObserverLMI, _fail, _parts, _Problem, _search_delta, _Solved
+from .lmi import Disk, LMIRegion, ObserverLMI, _parts, _Problem, _Solved
 from .observer import ESO
 
 __all__ = ["lmi_observer_gain_sampled"]
@@ -192,29 +193,7 @@ def lmi_observer_gain_sampled(eso: ESO, K: ArrayLike, region: LMIRegion, *, Ts: 
                               f"sampled ESO (V decays by 1 - 2 delta Ts per sample); got "
                               f"{delta!r}")
     prob = _DiscreteProblem(eso, K_, reg, T, form)
-    search: list[tuple[float, float]] = []
-    statuses: list[str] = []
-
-    def attempt(d: float) -> _Solved | None:
-        out = prob.solve(d)
-        if isinstance(out, str):
-            statuses.append(out)
-            search.append((d, 0.0))
-            return None
-        search.append((d, out.alpha))
-        return out
-
-    scalings = _scalings(eso, K_, reg, T, prob.Ad)
-    if delta is not None:
-        sol = None
-        for Tsc in scalings:
-            prob.set_scaling(Tsc)
-            sol = attempt(float(delta))
-            if sol is not None:
-                break
-        if sol is None:
-            _fail(statuses, f"delta = {delta:g}")
-        return prob.result_sampled(prob.refine(sol), tuple(search), T)
     dmax = (1.0 - _inner_radius(reg) ** 2) / (2.0 * T)
-    best = _search_delta(prob, attempt, scalings, dmax, statuses)
-    return prob.result_sampled(best, tuple(search), T)
+    sol, search = _solve(prob, _scalings(eso, K_, reg, T, prob.Ad),
+                         None if delta is None else float(delta), dmax)
+    return prob.result_sampled(sol, search, T)

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from .lmi import _Problem, _Solved
     from .observer import ESO
 
-__all__ = ["_fail", "_initial_scalings", "_search_delta", "_value"]
+__all__ = ["_fail", "_initial_scalings", "_search_delta", "_solve", "_value"]
 
 
 def _initial_scalings(eso: ESO, K: np.ndarray, omega0: float) -> list[np.ndarray]:
@@ -111,3 +111,32 @@ def _fail(statuses: list[str], where: str) -> NoReturn:
                       f"statuses: {sorted(set(statuses))}", status=statuses[-1] if statuses
                       else None)
 
+
+def _solve(prob: _Problem, scalings: list[np.ndarray], delta: float | None,
+           dmax: float) -> tuple[_Solved, tuple[tuple[float, float], ...]]:
+    """The best verified solve of ``prob`` and every (delta, alpha) tried: at the given
+    ``delta`` (the first scaling that solves, refined), or the search over (0, ``dmax``) of
+    :func:`_search_delta`. DesignError / SolverError (from the statuses) when none solves."""
+    search: list[tuple[float, float]] = []
+    statuses: list[str] = []
+
+    def attempt(d: float) -> _Solved | None:
+        out = prob.solve(d)
+        if isinstance(out, str):
+            statuses.append(out)
+            search.append((d, 0.0))
+            return None
+        search.append((d, out.alpha))
+        return out
+
+    if delta is None:
+        return _search_delta(prob, attempt, scalings, dmax, statuses), tuple(search)
+    sol = None
+    for T in scalings:
+        prob.set_scaling(T)
+        sol = attempt(delta)
+        if sol is not None:
+            break
+    if sol is None:
+        _fail(statuses, f"delta = {delta:g}")
+    return prob.refine(sol), tuple(search)

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._lmi_search import _fail, _initial_scalings, _search_delta, _value
+from ._lmi_search import _initial_scalings, _solve, _value
 from ._validation import as_matrix, check_instance, check_positive
 from .errors import ArgumentTypeError, DesignError, ModelError, OptionError
 from .observer import ESO, ObserverGain
@@ -597,30 +597,6 @@ def lmi_observer_gain(
     mid = 0.5 * (lo + min(hi, 0.0)) if math.isfinite(lo) else (2 * hi if hi < 0 else -1.0)
     omega0 = max(-mid, 1e-12)
     prob = _Problem(eso, K_, region)
-    search: list[tuple[float, float]] = []
-    statuses: list[str] = []
-
-    def attempt(d: float) -> _Solved | None:
-        out = prob.solve(d)
-        if isinstance(out, str):
-            statuses.append(out)
-            search.append((d, 0.0))
-            return None
-        search.append((d, out.alpha))
-        return out
-
-    scalings = _initial_scalings(eso, K_, omega0)
-    if d0 is not None:
-        sol = None
-        for T in scalings:
-            prob.set_scaling(T)
-            sol = attempt(d0)
-            if sol is not None:
-                break
-        if sol is None:
-            _fail(statuses, f"delta = {d0:g}")
-        sol = prob.refine(sol)
-        return prob.result(sol, tuple(search))
-
-    best = _search_delta(prob, attempt, scalings, float(-lo), statuses)  # lo is finite here
-    return prob.result(best, tuple(search))
+    # lo is finite when delta is searched (checked above)
+    sol, search = _solve(prob, _initial_scalings(eso, K_, omega0), d0, float(-lo))
+    return prob.result(sol, search)
