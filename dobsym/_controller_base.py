@@ -10,6 +10,7 @@ None of them tells the kinds apart.
 
 from __future__ import annotations
 
+import copyreg
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,6 +27,16 @@ from .observer import ESO, DiscreteObserver, ObserverGain
 
 __all__ = ["Description", "SampledController", "SampledLoop", "check_controller", "clamp",
            "limits"]
+
+
+def _reduce_eso(eso: ESO) -> tuple[Any, tuple[Any, ...]]:
+    """An :class:`~dobsym.ESO` pickles as its constructor call ``ESO(model, r)`` (its slots are
+    immutable, so the default pickling cannot restore them); registered here, where every
+    controller's pickling passes, because the ESO's own module is not this one's to edit."""
+    return (ESO, (eso.model, eso.r))
+
+
+copyreg.pickle(ESO, _reduce_eso)
 
 
 def clamp(u: ca.SX, lo: np.ndarray | None, hi: np.ndarray | None) -> ca.SX:
@@ -218,6 +229,10 @@ class SampledController:
                     raise DesignError(f"{what}: the controller step has non-finite constants "
                                       f"(d {out} / d {arg} has NaN or Inf entries); the design "
                                       "overflowed: rescale the model or shorten Ts")
+
+    def __getstate__(self) -> dict[str, Any]:
+        # pickle (Dask process workers): the fields, without the cached sampled loop
+        return {k: v for k, v in self.__dict__.items() if k != "_sampled_loop"}
 
     def sampled_loop(self) -> SampledLoop:
         """The sampled loop of the design model with this controller's step (limits inactive),

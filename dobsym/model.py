@@ -131,6 +131,10 @@ class DisturbedModel:
     def __delattr__(self, name: str) -> None:
         raise AttributeError(f"DisturbedModel is immutable; cannot delete {name!r}")
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # pickled as its constructor call (immutable slots: no state to set after creation)
+        return (DisturbedModel, (self.A, self.Bu, self.Bw, self.Cy, self.Cz, self.delay))
+
     def replace(self, **changes: Any) -> DisturbedModel:
         """Return a copy with some matrices (or the delay) replaced, validated anew."""
         fields = {k: getattr(self, k) for k in ("A", "Bu", "Bw", "Cy", "Cz", "delay")}

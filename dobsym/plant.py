@@ -106,6 +106,23 @@ class NonlinearPlant:
         """Whether ``rhs`` takes the parameter vector ``p`` (its last input)."""
         return self.params is not None
 
+    def __getstate__(self) -> dict[str, Any]:
+        # pickle (Dask process workers): the read-only params as a dict (a mappingproxy does
+        # not pickle), re-wrapped by __setstate__; the CasADi Functions pickle themselves
+        state = dict(self.__dict__)
+        if isinstance(state.get("params"), Mapping):
+            state["params"] = dict(state["params"])
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        if isinstance(state.get("params"), Mapping):
+            state["params"] = MappingProxyType(dict(state["params"]))
+        for value in state.values():
+            if isinstance(value, np.ndarray):  # the operating point stays read-only
+                value.flags.writeable = False
+        self.__dict__.update(state)
+
     def __post_init__(self) -> None:
         f = self.rhs
         if not isinstance(f, ca.Function):
