@@ -1,41 +1,44 @@
 """Campaigns: many closed loops of :func:`dobsym.simulate` (parameter sets x noise seeds x
-scenarios) on one compiled loop, in parallel, with an on-disk cache.
+scenarios) on one compiled loop, in parallel, streamed, with an on-disk cache.
 
 Every run is the loop of :func:`dobsym.simulate` (the same validation ``_setup``, the same
 ``closed_loop_step``, the same ``run_loop``): a campaign run and a ``simulate`` call with the
 same arguments give the same trajectory. The step is built once per scenario (and noise
-structure) and shared by every run of it: the run's parameter vector ``p`` and its noise
-samples ``v_k``/``w_k`` are inputs of the step, not part of it.
+structure) and per worker, and shared by every run of it: the run's parameter vector ``p``
+and its noise samples ``v_k``/``w_k`` are inputs of the step, not part of it.
 
-Runs are grouped in chunks (``chunk`` runs each); a chunk is the unit of parallel work (a thread
-of the pool, or one Dask task) and of the cache: with ``cache_dir`` each finished chunk is
-written to ``cache_dir/dobsym_campaign_<key>/chunk_<i>.json`` (+ ``.npz`` for kept traces),
-``key`` a hash of the campaign's numeric inputs (each run's serialized loop step, initial
-state, grid, drawn noise and parameter vector, the cost weight) and of the ``metrics`` function
-(its name and code, not the values it closes over), and a restarted campaign reads the chunks
-it finds instead of recomputing them. Only the per-run metrics are kept (memory bounded), the
-traces only of the runs in ``keep_traces``.
+Runs are grouped in chunks (``chunk`` runs each); a chunk is the unit of parallel work (a task
+of the thread or process pool, or one Dask task) and of the cache (``_campaign_cache``: a
+restarted campaign reads the chunks it finds instead of recomputing them). Memory is bounded:
+a finished run leaves its metrics, its parameter vector, and optionally its ``fan`` signal on
+at most ``fan_points`` instants; whole traces only of the runs in ``keep_traces``. Models,
+plants, controllers and noise models pickle, so the job (sent once per worker) reaches Dask
+process workers and spawned processes alike.
 """
 
 from __future__ import annotations
 
-import hashlib
+import inspect
 import itertools
-import json
+import multiprocessing
 import os
 import pickle
+import sys
 import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
+from ._campaign_cache import cache_folder, chunk_keys, read_chunk, write_chunk
+from ._campaign_result import CampaignResult, FanSpec, fan_spec
 from ._controller_base import SampledController
 from ._simloop import Loop, build_loop, run_loop
 from ._simulate import (
@@ -46,112 +49,19 @@ from ._simulate import (
     _initial_state,
     _Run,
     _setup,
+    simulate,
 )
 from ._validation import check_choice, check_int
 from .errors import ArgumentTypeError, DobsymError, ModelError, OptionError
 
 __all__ = ["CampaignResult", "campaign"]
 
-_ENGINES = ("threads", "dask")
+_ENGINES = ("threads", "processes", "dask")
 _TRACES = ("t", "x", "y", "u", "z")
 _SIM_KEYS = ("x0", "exogenous", "measure", "output", "x_op", "u_op", "eta_hat0", "u_prev",
              "actuator_min", "actuator_max", "bounds", "state_names", "gamma", "R", "dt",
              "time_unit", "process_noise")
 _SCENARIO_KEYS = frozenset(_SIM_KEYS) | {"noise", "params"}
-
-
-@dataclass(frozen=True, eq=False)
-class CampaignResult:
-    """The runs of a campaign, one entry per run (index ``i`` in ``0..N-1``).
-
-    Attributes
-    ----------
-    metrics : Mapping[str, ndarray (N,)]
-        Per-run metrics (NaN where a run diverged or failed, or did not report the metric).
-    status : ndarray (N,) of str
-        ``"ok"``, ``"diverged"`` (:class:`~dobsym.SimulationDiverged`) or ``"failed"``.
-    reasons : tuple of str
-        Why a run did not finish (the exception's message; ``""`` for a finished run).
-    params : Mapping[str, ndarray (N,)]
-        The plant parameter values of each run (all plant parameters, overrides applied).
-    index : Mapping[str, ndarray (N,) of int]
-        Which entry of ``params``, ``noise`` and ``scenarios`` each run used.
-    traces : Mapping[int, Mapping[str, ndarray]]
-        ``t``, ``x``, ``y``, ``u``, ``z`` of the runs in ``keep_traces`` that finished.
-    diagnostics : Mapping[str, object]
-        ``engine``, ``chunks`` (total), ``chunks_computed``, ``chunks_cached``, ``run_time``
-        (wall clock, s), ``cache`` (the chunk folder or None).
-    """
-
-    metrics: Mapping[str, np.ndarray]
-    status: np.ndarray
-    reasons: tuple[str, ...]
-    params: Mapping[str, np.ndarray]
-    index: Mapping[str, np.ndarray]
-    traces: Mapping[int, Mapping[str, np.ndarray]] = field(
-        default_factory=lambda: MappingProxyType({}))
-    diagnostics: Mapping[str, object] = field(default_factory=lambda: MappingProxyType({}))
-
-    def __len__(self) -> int:
-        return int(self.status.size)
-
-    @property
-    def ok(self) -> np.ndarray:
-        """Boolean mask of the runs that finished."""
-        return self.status == "ok"
-
-    def quantiles(self, q: Sequence[float] = (0.05, 0.5, 0.95), *,
-                  metrics: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-        """Quantiles ``q`` (in [0, 1]) of each metric over the finished runs (NaN if none)."""
-        qs = np.asarray(q, dtype=float).reshape(-1)
-        if qs.size == 0 or not np.all((qs >= 0) & (qs <= 1)):
-            raise ModelError(f"q must be quantiles in [0, 1]; got {q!r}")
-        names = list(self.metrics) if metrics is None else list(metrics)
-        out = {}
-        for nm in names:
-            if nm not in self.metrics:
-                raise ModelError(f"metrics: unknown metric {nm!r}; the metrics are "
-                                 f"{', '.join(self.metrics)}")
-            vals = self.metrics[nm][np.isfinite(self.metrics[nm])]
-            out[nm] = np.quantile(vals, qs) if vals.size else np.full(qs.size, np.nan)
-        return out
-
-    def to_pandas(self) -> Any:
-        """One row per run: the indices, the parameters, the metrics, status and reason."""
-        try:
-            import pandas as pd
-        except ImportError as exc:
-            raise DobsymError("to_pandas needs pandas (pip install 'dobsym[pandas]')") from exc
-        cols: dict[str, Any] = {}
-        cols.update({f"{k}_index": v for k, v in self.index.items()})
-        cols.update({f"param:{k}": v for k, v in self.params.items()})
-        cols.update(self.metrics)
-        cols["status"] = self.status
-        cols["reason"] = list(self.reasons)
-        return pd.DataFrame(cols)
-
-    def plot(self, metrics: Sequence[str] | None = None, *, bins: int = 30) -> Any:
-        """Histograms of the metric distributions over the finished runs; returns the Figure."""
-        import matplotlib.pyplot as plt
-
-        names = list(self.metrics) if metrics is None else list(metrics)
-        for nm in names:
-            if nm not in self.metrics:
-                raise ModelError(f"metrics: unknown metric {nm!r}")
-        cols = min(3, max(len(names), 1))
-        rows = max(1, -(-len(names) // cols))
-        fig, axes = plt.subplots(rows, cols, squeeze=False, figsize=(4 * cols, 3 * rows),
-                                 layout="constrained")
-        for ax, nm in zip(axes.flat, names, strict=False):
-            vals = self.metrics[nm][np.isfinite(self.metrics[nm])]
-            ax.hist(vals, bins=bins)
-            ax.set_title(nm)
-            ax.grid(True, alpha=0.3)
-        for ax in list(axes.flat)[len(names):]:
-            ax.set_visible(False)
-        bad = int(np.sum(~self.ok))
-        fig.suptitle(f"{len(self)} runs ({bad} not finished)")
-        return fig
 
 
 def _entries(name: str, value: object) -> list[Any]:
@@ -212,6 +122,7 @@ class _Job:
     idx: np.ndarray
     metrics: Callable[[SimulationResult], Mapping[str, float]] | None
     keep: frozenset[int]
+    fan: FanSpec | None = None
     loops: dict[tuple, Loop] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -262,6 +173,8 @@ def _one(job: _Job, i: int) -> dict[str, Any]:
         out["metrics"] = {str(k): float(v) for k, v in dict(values).items()}
         if i in job.keep:
             out["trace"] = {k: np.asarray(getattr(res, k)) for k in _TRACES}
+        if job.fan is not None:
+            out["fan"] = job.fan.values(res)
     except SimulationDiverged as exc:
         out["status"], out["reason"] = "diverged", str(exc)
     except Exception as exc:  # a failed run is recorded, never fatal to the campaign
@@ -273,95 +186,36 @@ def _run_chunk(job: _Job, runs: Sequence[int], path: str | None) -> list[dict[st
     """The runs of one chunk, written to ``path`` (.json + .npz) when caching."""
     out = [_one(job, i) for i in runs]
     if path is not None:
-        _write_chunk(path, list(runs), out)
+        write_chunk(path, list(runs), out)
     return out
 
 
-def _write_chunk(path: str, runs: list[int], out: list[dict[str, Any]]) -> None:
-    traces = {f"{i}/{k}": v for i, o in zip(runs, out, strict=True)
-              for k, v in o.get("trace", {}).items()}
-    if traces:
-        tmp = path + ".npz.tmp"
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **traces)
-        os.replace(tmp, path + ".npz")
-    doc = {"runs": runs, "results": [{k: v for k, v in o.items() if k != "trace"}
-                                     for o in out], "traces": bool(traces)}
-    tmp = path + ".json.tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(doc, fh)
-    os.replace(tmp, path + ".json")  # the .json last: its presence means the chunk is done
+_WORKER_JOB: list[_Job] = []  # the job of this worker process (engine="processes")
 
 
-def _read_chunk(path: str, runs: list[int]) -> list[dict[str, Any]] | None:
-    try:
-        with open(path + ".json", encoding="utf-8") as fh:
-            doc = json.load(fh)
-    except (OSError, ValueError):
-        return None
-    if doc.get("runs") != runs:
-        return None
-    out = doc["results"]
-    if doc.get("traces"):
-        with np.load(path + ".npz") as z:
-            for i, o in zip(runs, out, strict=True):
-                if f"{i}/t" in z:
-                    o["trace"] = {k: z[f"{i}/{k}"] for k in _TRACES}
-    return list(out)
+def _init_worker(job: _Job) -> None:
+    _WORKER_JOB[:] = [job]
 
 
-def _digest(obj: Any, h: Any) -> None:
-    """Feed a run's inputs to the hash ``h`` (arrays by their bytes, the rest by repr)."""
-    if isinstance(obj, np.ndarray):
-        h.update(str((obj.dtype, obj.shape)).encode())
-        h.update(np.ascontiguousarray(obj).tobytes())
-    elif isinstance(obj, Mapping):
-        for k in sorted(obj, key=str):
-            h.update(repr(k).encode())
-            _digest(obj[k], h)
-    else:
-        h.update(repr(obj).encode())
+def _run_in_worker(runs: Sequence[int], path: str | None) -> list[dict[str, Any]]:
+    return _run_chunk(_WORKER_JOB[0], runs, path)
 
 
-def _chunk_keys(job: _Job, chunks: list[list[int]], t_final: float) -> list[str]:
-    """One key per chunk: the hash of the campaign's inputs and of the chunk's runs (their
-    loop step, initial state, grid and drawn noise and parameter samples)."""
-    head = hashlib.sha256()
-    code = getattr(job.metrics, "__code__", None)
-    _digest({"t_final": t_final, "metrics": getattr(job.metrics, "__qualname__", None),
-             "module": getattr(job.metrics, "__module__", None),
-             "code": None if code is None else (code.co_code, repr(code.co_consts),
-                                                code.co_names),
-             "keep": sorted(job.keep), "opts": repr(job.opts)}, head)
-    keys = []
-    for c, runs in enumerate(chunks):
-        h = head.copy()
-        h.update(str(c).encode())
-        for i in runs:
-            try:
-                run, kw = job.setup(i)
-            except DobsymError as exc:  # recorded as a failed run; its message is its key
-                h.update(str(exc).encode())
-                continue
-            step = job.loop(i, run).step
-            h.update(hashlib.sha256(step.serialize().encode()).digest())
-            _digest({"inputs": run.inputs, "t": run.t_grid, "gamma": run.gamma,
-                     "names": run.names, "unit": run.time_unit,
-                     "s0": _initial_state(run, kw.get("eta_hat0"), kw.get("u_prev"))}, h)
-        keys.append(h.hexdigest())
-    return keys
-
-
-def _cache_folder(cache_dir: object, keys: list[str]) -> Path:
-    if not isinstance(cache_dir, (str, os.PathLike)):
-        raise ArgumentTypeError(f"cache_dir must be a path (str or PathLike); got "
-                                f"{type(cache_dir).__name__}")
-    root = Path(cache_dir)
-    if root.exists() and not root.is_dir():
-        raise ModelError(f"cache_dir {str(root)!r} exists and is not a folder")
-    folder = root / ("dobsym_campaign_" + hashlib.sha256("".join(keys).encode()).hexdigest()[:20])
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
+def _process_pool(job: _Job, workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` processes, each holding the job once (its loops built once per
+    process): forked where the platform can (nothing to pickle, no re-import), else spawned
+    (the job pickled)."""
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    if ctx.get_start_method() != "fork":
+        try:
+            pickle.loads(pickle.dumps(job))
+        except Exception as exc:
+            raise ArgumentTypeError(f"engine='processes' needs a picklable plant, controller "
+                                    f"and metrics here ({type(exc).__name__}: {exc}); use "
+                                    "engine='threads'") from exc
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                               initargs=(job,))
 
 
 def _dask_client(client: object) -> Any:
@@ -379,26 +233,46 @@ def _dask_client(client: object) -> Any:
 _IN_PROCESS: dict[str, _Job] = {}  # jobs of in-process Dask workers, by token
 
 
-def _ship(job: _Job, client: Any) -> _Job | str:
-    """What a Dask task receives: the job itself when it pickles, else (all workers in this
-    process, ``LocalCluster(processes=False)``) a token of the in-process registry."""
+def _ship(job: _Job, client: Any) -> Any:
+    """What the Dask tasks receive: the job scattered once to every worker when it pickles
+    (Dask's pickle, which takes lambdas), else (all workers in this process,
+    ``LocalCluster(processes=False)``) a token of the in-process registry."""
+    from distributed.protocol.pickle import dumps, loads
+
     try:
-        pickle.loads(pickle.dumps(job))  # a round trip: some objects dump but do not load
-        return job
+        loads(dumps(job))  # a round trip: some objects dump but do not load
     except Exception as exc:
         workers = client.scheduler_info().get("workers", {})
         if not workers or not all(str(a).startswith("inproc://") for a in workers):
             raise ArgumentTypeError(
-                "engine='dask' with process workers needs a picklable plant and controller "
-                f"({type(exc).__name__}: {exc}); use in-process workers "
+                "engine='dask' with process workers needs a picklable plant, controller and "
+                f"metrics ({type(exc).__name__}: {exc}); use in-process workers "
                 "(LocalCluster(processes=False)) or engine='threads'") from exc
-    token = uuid.uuid4().hex
-    _IN_PROCESS[token] = job
-    return token
+        token = uuid.uuid4().hex
+        _IN_PROCESS[token] = job
+        return token
+    return client.scatter(job, broadcast=True, hash=False)
 
 
 def _run_shipped(job: _Job | str, runs: Sequence[int], path: str | None) -> list[dict]:
     return _run_chunk(_IN_PROCESS[job] if isinstance(job, str) else job, runs, path)
+
+
+def _execute_dask(job: _Job, todo: list[int], chunks: list[list[int]],
+                  paths: list[str | None], client: Any,
+                  done: Callable[[int, list], None]) -> None:
+    import distributed
+
+    shipped = _ship(job, client)
+    futs = {client.submit(_run_shipped, shipped, chunks[c], paths[c], pure=False): c
+            for c in todo}
+    try:
+        for fut in distributed.as_completed(list(futs)):
+            done(futs[fut], fut.result())
+    finally:
+        client.cancel([f for f in futs if not f.done()])
+        if isinstance(shipped, str):
+            _IN_PROCESS.pop(shipped, None)
 
 
 def _execute(job: _Job, todo: list[int], chunks: list[list[int]], paths: list[str | None],
@@ -407,25 +281,19 @@ def _execute(job: _Job, todo: list[int], chunks: list[list[int]], paths: list[st
     if not todo:
         return
     if engine == "dask":
-        import distributed
-
-        token = _ship(job, client)
-        futs = {client.submit(_run_shipped, token, chunks[c], paths[c], pure=False): c
-                for c in todo}
-
-        try:
-            for fut in distributed.as_completed(list(futs)):
-                done(futs[fut], fut.result())
-        finally:
-            client.cancel([f for f in futs if not f.done()])
-            if isinstance(token, str):
-                _IN_PROCESS.pop(token, None)
+        _execute_dask(job, todo, chunks, paths, client, done)
         return
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        pending = {pool.submit(_run_chunk, job, chunks[c], paths[c]): c for c in todo}
+    pool: Executor
+    if engine == "processes":
+        pool = _process_pool(job, min(workers, len(todo)))
+    else:
+        pool = ThreadPoolExecutor(max_workers=workers)
+    with pool:
+        pending = {(pool.submit(_run_in_worker, chunks[c], paths[c]) if engine == "processes"
+                    else pool.submit(_run_chunk, job, chunks[c], paths[c])): c for c in todo}
         try:
             while pending:
-                finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+                finished, _ = wait_futures(list(pending), return_when=FIRST_COMPLETED)
                 for fut in finished:
                     done(pending.pop(fut), fut.result())
         finally:
@@ -433,7 +301,8 @@ def _execute(job: _Job, todo: list[int], chunks: list[list[int]], paths: list[st
                 fut.cancel()
 
 
-def _assemble(job: _Job, results: list[dict[str, Any]], diagnostics: dict) -> CampaignResult:
+def _assemble(job: _Job, results: list[dict[str, Any]], diagnostics: dict,
+              time_unit: str) -> CampaignResult:
     N = len(results)
     names: list[str] = []
     for r in results:
@@ -446,6 +315,14 @@ def _assemble(job: _Job, results: list[dict[str, Any]], diagnostics: dict) -> Ca
     pmat = pmat.reshape(N, len(plant_params))
     traces = {i: MappingProxyType(dict(r["trace"])) for i, r in enumerate(results)
               if "trace" in r}
+    fan: dict[str, Any] = {}
+    if job.fan is not None:
+        values = np.full((N, len(job.fan.t)), np.nan)
+        for i, r in enumerate(results):
+            if "fan" in r:
+                values[i] = r["fan"]
+        fan = {"signal": job.fan.label, "kind": job.fan.signal, "index": job.fan.index,
+               "t": np.array(job.fan.t), "values": values, "time_unit": time_unit}
     return CampaignResult(
         metrics=MappingProxyType(metrics),
         status=np.array([r["status"] for r in results]),
@@ -453,7 +330,71 @@ def _assemble(job: _Job, results: list[dict[str, Any]], diagnostics: dict) -> Ca
         params=MappingProxyType({nm: pmat[:, j] for j, nm in enumerate(plant_params)}),
         index=MappingProxyType({"params": job.idx[:, 0].copy(), "noise": job.idx[:, 1].copy(),
                                 "scenarios": job.idx[:, 2].copy()}),
-        traces=MappingProxyType(traces), diagnostics=MappingProxyType(diagnostics))
+        traces=MappingProxyType(traces), diagnostics=MappingProxyType(diagnostics),
+        fan=MappingProxyType(fan))
+
+
+class _TextProgress:
+    """A one-line text bar on ``stream``: runs done / total, elapsed time and ETA."""
+
+    def __init__(self, chunks: list[list[int]], stream: TextIO | None = None) -> None:
+        self.sizes = [len(c) for c in chunks]
+        self.total = sum(self.sizes)
+        self.stream = stream if stream is not None else sys.stderr
+        self.t0 = time.perf_counter()
+        self.start_runs: int | None = None
+
+    def __call__(self, runs_done: int) -> None:
+        elapsed = time.perf_counter() - self.t0
+        if self.start_runs is None:
+            self.start_runs = runs_done  # the runs read from the cache take no time
+        fresh = runs_done - self.start_runs
+        left = self.total - runs_done
+        eta = f"{elapsed / fresh * left:.1f} s" if fresh > 0 else "?"
+        width = 30
+        full = int(width * runs_done / max(self.total, 1))
+        end = "\n" if runs_done >= self.total else ""
+        self.stream.write(f"\rcampaign [{'#' * full}{'.' * (width - full)}] {runs_done}/"
+                          f"{self.total} runs, {elapsed:.1f} s elapsed, ETA {eta}  {end}")
+        self.stream.flush()
+
+
+def _kept(keep_traces: Sequence[int], N: int) -> frozenset[int]:
+    keep = set()
+    for k in keep_traces:
+        kk = check_int("keep_traces", k, minimum=0, error=ModelError)
+        if kk >= N:
+            raise ModelError(f"keep_traces: run index {kk} out of range (N = {N} runs)")
+        keep.add(kk)
+    return frozenset(keep)
+
+
+def _from_cache(job: _Job, chunks: list[list[int]], cache_dir: object, t_final: float,
+                results: list[dict[str, Any] | None]
+                ) -> tuple[list[str | None], Path | None, list[int]]:
+    """With ``cache_dir``: the chunk paths, the folder, and the chunks found on disk (their
+    runs filled into ``results``); without: no paths, no folder, nothing cached."""
+    paths: list[str | None] = [None] * len(chunks)
+    if cache_dir is None:
+        return paths, None, []
+    keys = chunk_keys(job, chunks, t_final)
+    folder = cache_folder(cache_dir, keys)
+    cached = []
+    for c, runs in enumerate(chunks):
+        path = str(folder / f"chunk_{c:05d}_{keys[c][:16]}")
+        paths[c] = path
+        got = read_chunk(path, runs)
+        if got is not None:
+            cached.append(c)
+            for i, r in zip(runs, got, strict=True):
+                results[i] = r
+    return paths, folder, cached
+
+
+def _defaults(**given: Any) -> dict[str, Any]:
+    """The integrator options not given (None): :func:`dobsym.simulate`'s defaults."""
+    sig = inspect.signature(simulate).parameters
+    return {k: (sig[k].default if v is None else v) for k, v in given.items()}
 
 
 def campaign(
@@ -472,12 +413,14 @@ def campaign(
     chunk: int = 8,
     cache_dir: str | os.PathLike[str] | None = None,
     keep_traces: Sequence[int] = (),
-    progress: Callable[[int, int], object] | None = None,
-    integrator: str = "cvodes",
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    substeps: int = 10,
-    compile: bool | str = False,
+    fan: str | tuple[str, int | str] | None = None,
+    fan_points: int = 400,
+    progress: bool | Callable[[int, int], object] | None = None,
+    integrator: str | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    substeps: int | None = None,
+    compile: bool | str | None = None,
     **simulate_kw: Any,
 ) -> CampaignResult:
     """Run many closed loops of :func:`dobsym.simulate` (3.17) on one compiled loop.
@@ -501,13 +444,16 @@ def campaign(
     metrics : callable, optional
         ``metrics(result) -> {name: float}`` of a finished :class:`~dobsym.SimulationResult`;
         default ``result.metrics``.
-    engine : {"threads", "dask"}
-        A thread pool of ``workers`` threads (default: the CPU count), or Dask distributed on
-        ``client`` (a ``distributed.Client``; ``pip install 'dobsym[dask]'``). Both run the
-        same function per chunk and give the same results bit for bit. Dask workers in other
-        processes need a plant and controller that pickle (today's models and plants do not:
-        an ArgumentTypeError says so); in-process workers (``LocalCluster(processes=False)``)
-        share them through a registry of this process.
+    engine : {"threads", "processes", "dask"}
+        Where the chunks run: a pool of ``workers`` threads (default: the CPU count), a pool
+        of ``workers`` processes (forked where the platform can; each builds the loop once;
+        the choice for CVODES, whose runs do not scale over threads), or Dask distributed on
+        ``client`` (a ``distributed.Client``; ``pip install 'dobsym[dask]'``), the job sent
+        once to every worker. All run the same function per chunk and give the same results
+        bit for bit. Models, plants, controllers and noise models pickle, so Dask process
+        workers take them; a job that does not pickle (a user's object) runs only on
+        in-process workers (``LocalCluster(processes=False)``), through a registry of this
+        process.
     chunk : int
         Runs per chunk (the unit of parallel work and of the cache).
     cache_dir : path, optional
@@ -515,11 +461,19 @@ def campaign(
         with the same arguments reads them instead of recomputing.
     keep_traces : sequence of int
         Runs whose trajectories (t, x, y, u, z) are kept in ``result.traces``.
-    progress : callable, optional
-        ``progress(chunks_done, chunks_total)`` after each chunk (cached ones included);
-        an exception it raises stops the campaign (finished chunks stay in the cache).
+    fan : str or (str, int or str), optional
+        A signal kept, for every finished run, on a common grid of at most ``fan_points``
+        instants (memory N x fan_points; ``result.fan``, ``result.fan_chart()``): ``"z"``
+        (column 0), ``("y", 1)``, ``("x", 2)`` or ``("x", state name)``; signals as in
+        :class:`~dobsym.SimulationResult`.
+    progress : bool or callable, optional
+        True: a one-line text bar on stderr (runs done / total, elapsed time, ETA). A
+        callable: ``progress(chunks_done, chunks_total)`` after each chunk (cached ones
+        included); an exception it raises stops the campaign (finished chunks stay in the
+        cache). None or False (default): silent.
     integrator, rtol, atol, substeps, compile, **simulate_kw :
-        The other keywords of :func:`dobsym.simulate`, shared by all runs.
+        The other keywords of :func:`dobsym.simulate`, shared by all runs (None: simulate's
+        defaults).
 
     Returns
     -------
@@ -537,55 +491,53 @@ def campaign(
     if metrics is not None and not callable(metrics):
         raise ArgumentTypeError(f"metrics must be a callable result -> dict; got "
                                 f"{type(metrics).__name__}")
-    if progress is not None and not callable(progress):
-        raise ArgumentTypeError(f"progress must be a callable (done, total); got "
-                                f"{type(progress).__name__}")
+    if progress is not None and not isinstance(progress, bool) and not callable(progress):
+        raise ArgumentTypeError(f"progress must be True, False, None or a callable (done, "
+                                f"total); got {type(progress).__name__}")
     dask_client = _dask_client(client) if engine == "dask" else None
     P, V, S, idx = _combine(params, noise, scenarios, bool(grid))
     N = idx.shape[0]
-    keep = set()
-    for k in keep_traces:
-        kk = check_int("keep_traces", k, minimum=0, error=ModelError)
-        if kk >= N:
-            raise ModelError(f"keep_traces: run index {kk} out of range (N = {N} runs)")
-        keep.add(kk)
-    opts = IntegratorOptions(method=integrator, rtol=rtol, atol=atol, substeps=substeps,
-                             compile=compile)
+    keep = _kept(keep_traces, N)
+    d = _defaults(integrator=integrator, rtol=rtol, atol=atol, substeps=substeps,
+                  compile=compile)
+    opts = IntegratorOptions(method=d["integrator"], rtol=d["rtol"], atol=d["atol"],
+                             substeps=d["substeps"], compile=d["compile"])
+    # bad shared arguments fail here, before any work (a run's own entries fail that run)
+    probe = _Job(plant=plant, controller=controller, opts=opts,
+                 base={**simulate_kw, "t_final": t_final}, P=[None], V=[None], S=[{}],
+                 idx=np.zeros((1, 3), dtype=int), metrics=None, keep=frozenset()).setup(0)[0]
+    spec = probe.spec
+    fan_ = fan_spec(fan, fan_points, probe.t_grid,
+                    {"x": spec.nx, "y": controller.eso.p, "u": spec.m,
+                     "z": spec.output.numel_out(0)}, probe.names)
     job = _Job(plant=plant, controller=controller, opts=opts,
                base={**simulate_kw, "t_final": t_final}, P=P, V=V, S=S, idx=idx,
-               metrics=metrics, keep=frozenset(keep))
-    # bad shared arguments fail here, before any work (a run's own entries fail that run)
-    _Job(plant=plant, controller=controller, opts=opts, base=job.base, P=[None], V=[None],
-         S=[{}], idx=np.zeros((1, 3), dtype=int), metrics=None, keep=frozenset()).setup(0)
+               metrics=metrics, keep=keep, fan=fan_)
     chunks = [list(range(a, min(a + chunk, N))) for a in range(0, N, chunk)]
-    paths: list[str | None] = [None] * len(chunks)
     results: list[dict[str, Any] | None] = [None] * N
-    folder = None
-    cached: list[int] = []
-    if cache_dir is not None:
-        keys = _chunk_keys(job, chunks, float(t_final))
-        folder = _cache_folder(cache_dir, keys)
-        for c, runs in enumerate(chunks):
-            paths[c] = str(folder / f"chunk_{c:05d}_{keys[c][:16]}")
-            got = _read_chunk(paths[c], runs)  # type: ignore[arg-type]
-            if got is not None:
-                cached.append(c)
-                for i, r in zip(runs, got, strict=True):
-                    results[i] = r
-    count = [len(cached)]
+    paths, folder, cached = _from_cache(job, chunks, cache_dir, float(t_final), results)
+    count = [len(cached), sum(len(chunks[c]) for c in cached)]  # chunks, runs done
+    bar = _TextProgress(chunks) if progress is True else None
+
+    def report() -> None:
+        if bar is not None:
+            bar(count[1])
+        elif callable(progress):
+            progress(count[0], len(chunks))
 
     def done(c: int, out: list) -> None:
         for i, r in zip(chunks[c], out, strict=True):
             results[i] = r
         count[0] += 1
-        if progress is not None:
-            progress(count[0], len(chunks))
+        count[1] += len(chunks[c])
+        report()
 
-    if progress is not None and cached:
-        progress(count[0], len(chunks))
+    if cached or bar is not None:
+        report()
     todo = [c for c in range(len(chunks)) if c not in set(cached)]
     _execute(job, todo, chunks, paths, engine, dask_client, n_workers, done)
     return _assemble(job, [r for r in results if r is not None], {
-        "engine": engine, "chunks": len(chunks), "chunks_computed": len(todo),
+        "engine": engine, "workers": n_workers if engine != "dask" else None,
+        "integrator": opts.describe(), "chunks": len(chunks), "chunks_computed": len(todo),
         "chunks_cached": len(cached), "run_time": time.perf_counter() - t_start,
-        "cache": None if folder is None else str(folder)})
+        "cache": None if folder is None else str(folder)}, probe.time_unit)

@@ -6,6 +6,7 @@ diverging run, and the on-disk cache across an interruption."""
 from __future__ import annotations
 
 import sys
+import threading
 
 import casadi as ca
 import numpy as np
@@ -86,22 +87,51 @@ def test_dc_motor_grid_of_params_and_seeds_is_separate_simulate_calls(motor):
     np.testing.assert_array_equal(paired.metrics["cost"], res.metrics["cost"][[0, 5]])
 
 
-def test_threads_and_dask_give_identical_metrics(motor):
-    distributed = pytest.importorskip("distributed")
-    plant, ctl = motor
+def _grid64():
     P = [{"b": b} for b in np.linspace(8.0, 12.0, 8)]
     V = [White(1e-3, seed=s) for s in range(8)]  # 8 x 8 = 64 runs
-    kw = dict(params=P, noise=V, grid=True, chunk=8, **MOTOR_KW)
+    return dict(params=P, noise=V, grid=True, chunk=8, **MOTOR_KW)
+
+
+def _same_metrics(a, b):
+    assert len(a) == len(b) and a.ok.all() and b.ok.all()
+    assert set(a.metrics) == set(b.metrics)
+    for name in a.metrics:
+        np.testing.assert_array_equal(a.metrics[name], b.metrics[name])
+
+
+def test_threads_processes_and_dask_process_workers_give_identical_metrics(motor):
+    distributed = pytest.importorskip("distributed")
+    plant, ctl = motor
+    kw = _grid64()
     threads = campaign(plant, ctl, engine="threads", workers=2, **kw)
-    # in-process workers (processes=False): process workers take several seconds to start here
+    assert len(threads) == 64 and threads.diagnostics["engine"] == "threads"
+    _same_metrics(threads, campaign(plant, ctl, engine="processes", workers=2, **kw))
+    # process workers: the plant, controller and noise models travel pickled
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        dask = campaign(plant, ctl, engine="dask", client=client, **kw)
+        assert dask.diagnostics["engine"] == "dask"
+        _same_metrics(threads, dask)
+        lock = threading.Lock()  # does not pickle: the job cannot reach other processes
+        with pytest.raises(dobsym.ArgumentTypeError, match="picklable"):
+            campaign(plant, ctl, engine="dask", client=client,
+                     metrics=lambda r, lock=lock: {"final_x0": r.x[-1, 0]}, **MOTOR_KW)
+
+
+def test_in_process_dask_workers_take_a_job_that_does_not_pickle(motor):
+    distributed = pytest.importorskip("distributed")
+    plant, ctl = motor
+    lock = threading.Lock()
+    kw = dict(params=[{"b": 9.0}, {"b": 11.0}], chunk=1,
+              metrics=lambda r, lock=lock: {"final_x0": r.x[-1, 0]}, **MOTOR_KW)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
         dask = campaign(plant, ctl, engine="dask", client=client, **kw)
-    assert len(threads) == len(dask) == 64 and threads.ok.all() and dask.ok.all()
-    assert set(threads.metrics) == set(dask.metrics)
-    for name in threads.metrics:
-        np.testing.assert_array_equal(threads.metrics[name], dask.metrics[name])
+    np.testing.assert_array_equal(dask.metrics["final_x0"],
+                                  campaign(plant, ctl, **kw).metrics["final_x0"])
 
 
 def test_a_diverging_run_is_reported_and_the_others_complete(motor):
@@ -241,3 +271,59 @@ def test_the_cache_key_sees_the_metrics_and_the_weights(motor, tmp_path):
     d = campaign(plant, ctl, gamma=3.0, **kw)
     assert d.diagnostics["chunks_cached"] == 0 and c.metrics["cost"][0] != d.metrics["cost"][0]
     assert campaign(plant, ctl, gamma=3.0, **kw).diagnostics["chunks_cached"] == 1
+
+
+def test_the_fan_keeps_every_run_on_a_common_grid(motor):
+    plant, ctl = motor
+    P = [{"b": b} for b in (8.0, 10.0, 12.0)]
+    res = campaign(plant, ctl, params=P, fan=("x", 1), fan_points=50, keep_traces=[0],
+                   **MOTOR_KW)
+    t, vals = res.fan["t"], res.fan["values"]
+    assert res.fan["signal"] == "x[1]" and vals.shape == (3, 50) and t.size == 50
+    np.testing.assert_allclose(t, np.linspace(0.0, 0.2, 50))
+    for i, p in enumerate(P):
+        sim = simulate(plant, ctl, params=p, **MOTOR_KW)
+        np.testing.assert_array_equal(vals[i], np.interp(t, sim.t, sim.x[:, 1]))
+    # grid no finer than the run's (0.2 s at 1 kHz: 201 instants), a diverged run is NaN
+    res = campaign(plant, ctl, params=[{"ku": 2.0}, {"ku": -2.0}], fan="z",
+                   bounds={0: (-0.015, 0.015)}, **MOTOR_KW)
+    assert res.fan["values"].shape == (2, 201)
+    assert np.isfinite(res.fan["values"][0]).all() and np.isnan(res.fan["values"][1]).all()
+    np.testing.assert_array_equal(
+        res.fan["values"][0], simulate(plant, ctl, params={"ku": 2.0}, **MOTOR_KW).z[:, 0])
+
+
+def test_fan_chart_and_metric_plot(motor):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plant, ctl = motor
+    P = [{"b": b} for b in np.linspace(8.0, 12.0, 6)]
+    res = campaign(plant, ctl, params=P, fan="z", keep_traces=[0, 5], **MOTOR_KW)
+    fig = res.fan_chart()
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["5-95 % of runs", "25-75 % of runs", "median", "run 0", "run 5"]
+    assert ax.get_xlabel() == "time (s)" and ax.get_ylabel() == "z[0]"
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), np.median(res.fan["values"], 0))
+    plt.close(fig)
+    with pytest.raises(dobsym.ModelError, match="fan_chart needs"):
+        campaign(plant, ctl, params=P[:1], **MOTOR_KW).fan_chart()
+    with pytest.raises(dobsym.ModelError, match="bands"):
+        res.fan_chart(bands=[(0.9, 0.1)])
+
+
+def test_progress_bar_on_stderr(motor, capsys):
+    plant, ctl = motor
+    P = [{"b": b} for b in np.linspace(8.0, 12.0, 5)]
+    campaign(plant, ctl, params=P, chunk=2, workers=1, progress=True, **MOTOR_KW)
+    err = capsys.readouterr().err
+    lines = err.split("\r")[1:]
+    assert lines[0].startswith("campaign [....") and "0/5 runs" in lines[0]
+    done = [int(ln.split("] ")[1].split("/")[0]) for ln in lines]
+    assert len(done) == 4 and done[0] == 0 and done[-1] == 5 and done == sorted(done)
+    assert "elapsed" in lines[-1] and "ETA" in lines[-1] and err.endswith("\n")
+    campaign(plant, ctl, params=P, **MOTOR_KW)  # silent by default
+    assert capsys.readouterr().err == ""
