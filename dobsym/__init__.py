@@ -16,6 +16,8 @@ from ._controller import (
     predictor_controller,
 )
 from ._dobc import DOBC, dobc, rejection_gain
+from ._interop_controller import controller_iosystem, controller_statespace
+from ._interop_model import from_statespace, plant_from_nlsys, to_statespace
 from ._simulate import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
 from ._version import __version__ as __version__
 from .campaigns import CampaignResult, campaign
@@ -166,4 +168,9 @@ __all__ = [
     "instability_threshold",
     "max_coupling",
     "stability_certificate",
+    "controller_iosystem",
+    "controller_statespace",
+    "from_statespace",
+    "plant_from_nlsys",
+    "to_statespace",
 ]

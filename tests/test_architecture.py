@@ -21,12 +21,14 @@ LAYERS: dict[str, int] = {
     "templates": 0,  # package data: the C templates (codegen/templates in the source tree)
     # 1: model
     "model": 1, "plant": 1, "noise": 1,
+    "_interop_model": 1,  # python-control interop: StateSpace, nlsys
     # 2: design
     "_dobc": 2, "preview": 2, "ocp": 2, "observer": 2, "lmi": 2, "predictor": 2,
     "stability": 2, "_placement": 2, "_dobc_sampled": 2, "_discrete_eso": 2,
     "_lmi_discrete": 2, "_lmi_search": 2,
     # 3: controller
     "_controller_base": 3, "_controller": 3,
+    "_interop_controller": 3,  # a controller as a python-control system
     # 4: engine: simulation, C generation and verification
     "_simloop": 4, "_simulate": 4, "codegen": 4, "verify": 4,
     "campaigns": 4,

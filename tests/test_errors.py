@@ -232,6 +232,14 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
                             "trace"),
     "verify_c option": (lambda e: dobsym.verify_c(e["ctrl"], e["tmp"] / "d", steps=-1),
                         "steps"),
+    "from_statespace index": (lambda e: dobsym.from_statespace(
+        dobsym.to_statespace(e["model"]), control_inputs=0, disturbance_inputs=1,
+        measured_outputs=[5]), "measured_outputs"),
+    "to_statespace delay": (lambda e: dobsym.to_statespace(e["delayed"]), "delay"),
+    "plant_from_nlsys kind": (lambda e: dobsym.plant_from_nlsys(e["plant"]), "sys"),
+    "controller_statespace option": (lambda e: dobsym.controller_statespace(
+        e["ctrl"], continuous=True), "continuous"),
+    "controller_iosystem kind": (lambda e: dobsym.controller_iosystem("ctrl"), "controller"),
 }
 
 
