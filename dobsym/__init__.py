@@ -18,6 +18,7 @@ from ._controller import (
 from ._dobc import DOBC, dobc, rejection_gain
 from ._interop_controller import controller_iosystem, controller_statespace
 from ._interop_model import from_statespace, plant_from_nlsys, to_statespace
+from ._reference_filter import ReferenceFilter, reference_filter
 from ._simulate import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
 from ._version import __version__ as __version__
 from .campaigns import CampaignResult, campaign
@@ -168,6 +169,8 @@ __all__ = [
     "instability_threshold",
     "max_coupling",
     "stability_certificate",
+    "ReferenceFilter",
+    "reference_filter",
     "controller_iosystem",
     "controller_statespace",
     "from_statespace",

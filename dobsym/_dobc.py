@@ -23,8 +23,10 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._validation import (
+    as_array,
     as_estimates,
     as_matrix,
+    as_vector,
     check_all_finite,
     check_instance,
     check_int,
@@ -166,6 +168,14 @@ class DOBC:
         solves the DARE of the discretized problem, ``Acl`` = Ad + Bd Kx is the discrete closed
         loop, ``Kv`` = -(R_d + Bd' S Bd)^{-1} (m x m) and ``Phi`` the m x (r+1) q matrix with
         ``Kv Phi`` = [K_w,0, ..., K_w,r] (no (3.12) form), and ``are_residual`` is the DARE's.
+    Sr : ndarray (n_z, n_rho) or None
+        Reference tracking (``dobc(..., reference=)``): the selection matrix of the tracked
+        output ``z = Cz x - Sr rho`` in (2.9); None without tracking.
+    Kr : tuple of ndarray (m, n_rho)
+        K_r,i, i = 0..r: the gain on the i-th derivative of the reference rho (continuous:
+        ``Kv (-Acl^T)^{-(i+1)} (-Cz^T Sr)``; sampled: on rho^(i)(t_k)); empty without tracking
+        (:mod:`dobsym._dobc_reference`). The law is ``u = Kx x + sum Kw[i] w^(i) +
+        sum Kr[i] rho^(i)``.
 
     Notes
     -----
@@ -191,6 +201,8 @@ class DOBC:
     are_residual: float
     convergence_bandwidth: float
     Ts: float | None = None
+    Sr: np.ndarray | None = None
+    Kr: tuple[np.ndarray, ...] = ()
     _lu: tuple = field(repr=False, compare=False, default=())
 
     def __repr__(self) -> str:
@@ -206,6 +218,7 @@ class DOBC:
             f"  Kx={row(self.Kx)},",
         ]
         lines += [f"  Kw[{i}]={row(k)}," for i, k in enumerate(self.Kw)]
+        lines += [f"  Kr[{i}]={row(k)}," for i, k in enumerate(self.Kr)]
         return "\n".join(lines)[:-1] + ")"
 
     @property
@@ -213,15 +226,37 @@ class DOBC:
         """Kv Phi, the (m, (r+1) q) gain on the stacked disturbance state w_r."""
         return self.K[:, self.model.n :]
 
-    def u(self, x_hat: ArrayLike, w_hat_r: ArrayLike) -> np.ndarray:
-        """Evaluate the DOBC law (3.10), u = Kx x_hat + Kv Phi w_hat_r.
+    @property
+    def Kr_stacked(self) -> np.ndarray:
+        """[Kr[0], ..., Kr[r]], the (m, (r+1) n_rho) gain on the stacked reference rho_r
+        (m x 0 without tracking)."""
+        if not self.Kr:
+            return np.zeros((self.model.m, 0))
+        return np.hstack(self.Kr)
+
+    def u(self, x_hat: ArrayLike, w_hat_r: ArrayLike,
+          rho_r: ArrayLike | None = None) -> np.ndarray:
+        """Evaluate the DOBC law (3.10), u = Kx x_hat + Kv Phi w_hat_r (+ Kr rho_r).
 
         ``w_hat_r`` stacks [w, w', ..., w^{(r)}] ((r+1) q entries), or is a (r+1, q) array
-        whose row i is the i-th derivative. Returns an (m,) array.
+        whose row i is the i-th derivative; ``rho_r`` likewise the reference and its
+        derivatives (designs with ``reference=`` only; zero when omitted). Returns an (m,)
+        array.
         """
         x, w = as_estimates(x_hat, w_hat_r, n=self.model.n, q=self.model.q, r=self.r,
                             error=ModelError)
-        return self.Kx @ x + self.Kw_stacked @ w
+        u = self.Kx @ x + self.Kw_stacked @ w
+        if rho_r is not None:
+            if self.Sr is None:
+                raise ModelError("rho_r needs a design with reference tracking "
+                                 "(dobc(..., reference=True | Sr))")
+            nr = self.Sr.shape[1]
+            rho = as_array("rho_r", rho_r, what="vector")
+            if rho.ndim == 2 and rho.shape == (self.r + 1, nr):
+                rho = rho.reshape(-1)
+            rho = as_vector("rho_r", rho, size=(self.r + 1) * nr)
+            u = u + self.Kr_stacked @ rho
+        return u
 
     def function(self) -> ca.Function:
         """The law (3.10) as a casadi.Function ``dobc: (x_hat[n], w_r[(r+1)q]) -> u[m]`` (SX)."""
@@ -294,6 +329,7 @@ def dobc(
     r: int = 0,
     Ts: float | None = None,
     disturbance_bandwidth: float | None = None,
+    reference: bool | ArrayLike | None = None,
 ) -> DOBC:
     """Design the optimal-approximating DOBC of Thm 3.3.1 (eqs. 3.2, 3.10, 3.12).
 
@@ -317,6 +353,14 @@ def dobc(
         Declared bandwidth of the disturbance (rad per time unit). If it exceeds the design's
         ``convergence_bandwidth`` a :class:`RuntimeWarning` is issued: above that frequency the
         truncated series diverges and raising ``r`` makes the law worse.
+    reference : True or (n_z, n_rho) array_like, optional
+        Reference tracking: the cost (2.9) weighs ``z = Cz x - Sr rho`` for a reference rho
+        known to the controller (Sec. 2.4), ``Sr = I`` for True (all of z tracks rho) or the
+        given selection matrix. The design then carries ``Kr[0..r]`` (m, n_rho), the
+        feedforward on rho, rho', ..., rho^(r): exact for a polynomial reference of degree
+        <= r, like w. Zero steady-state z for constant rho and w holds when ``Cz`` restricted
+        to ker A has full row rank (the plant integrates the tracked outputs); the conditions
+        are derived in :mod:`dobsym._dobc_reference`.
 
     Returns
     -------
@@ -327,7 +371,8 @@ def dobc(
     DesignError
         (A, Bu) not stabilizable or (A, Cz) not detectable (Assumption 3.1), naming the mode.
     ValueError
-        gamma <= 0, R not symmetric positive definite, r not a non-negative integer.
+        gamma <= 0, R not symmetric positive definite, r not a non-negative integer, a
+        reference selection matrix whose rows do not match z (ModelError).
 
     Examples
     --------
@@ -343,13 +388,23 @@ def dobc(
     [[-0.098, 30.628, -529.127]]
     >>> bool(design.are_residual < 1e-12)
     True
+
+    Tracking a position reference on the double integrator x'' = u + w (z = position - rho):
+
+    >>> G = dobsym.DisturbedModel([[0, 1], [0, 0]], [[0], [1]], [[0], [1]], Cz=[[1, 0]])
+    >>> track = dobsym.dobc(G, gamma=1.0, r=1, reference=True)
+    >>> print(track.Kr[0].round(6).tolist())  # = -Kx[0]: a constant rho is a shifted origin
+    [[1.0]]
     """
+    from ._dobc_reference import check_reference
+
     g, R_, r_ = _check_dobc_inputs(model, gamma, R, r)
+    Sr = check_reference(model, reference)
     A, Bu, Bw, Cz = model.A, model.Bu, model.Bw, model.Cz
     check_stabilizable(A, Bu, what="(A, Bu)")
     check_detectable(A, Cz, what="(A, Cz)")
     if Ts is not None:
-        design = _sampled_dobc(model, g, R_, r_, check_positive("Ts", Ts))
+        design = _sampled_dobc(model, g, R_, r_, check_positive("Ts", Ts), Sr)
         _warn_bandwidth(disturbance_bandwidth, design.convergence_bandwidth)
         return design
 
@@ -369,8 +424,15 @@ def dobc(
         lu, Phi, Kw = _disturbance_gains(Acl, S, Bw, Kv, r_)
         K = np.hstack([Kx, Kv @ Phi])
     check_all_finite("dobc", Phi=Phi, **{f"Kw[{i}]": k for i, k in enumerate(Kw)}, K=K)
+    Kr: tuple[np.ndarray, ...] = ()
+    if Sr is not None:
+        from ._dobc_reference import continuous_reference_gains
+
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            Kr = continuous_reference_gains(lu, Cz, Sr, Kv, r_)
+        check_all_finite("dobc", **{f"Kr[{i}]": k for i, k in enumerate(Kr)})
     bw = float(np.min(np.abs(eig)))
-    for a in (R_, S, Kx, Kv, Acl, Phi, K, *Kw):
+    for a in (R_, S, Kx, Kv, Acl, Phi, K, *Kw, *Kr, *(() if Sr is None else (Sr,))):
         a.flags.writeable = False
     design = DOBC(
         model=model,
@@ -386,6 +448,8 @@ def dobc(
         K=K,
         are_residual=are_res,
         convergence_bandwidth=bw,
+        Sr=Sr,
+        Kr=Kr,
         _lu=lu,
     )
     _warn_bandwidth(disturbance_bandwidth, bw)
@@ -408,11 +472,18 @@ def _warn_bandwidth(disturbance_bandwidth: float | None, bw: float) -> None:
         )
 
 
-def _sampled_dobc(model: DisturbedModel, g: float, R_: np.ndarray, r: int, T: float) -> DOBC:
-    """The sampled-data DOBC (:func:`dobsym._dobc_sampled.sampled_gains`) as a :class:`DOBC`."""
+def _sampled_dobc(model: DisturbedModel, g: float, R_: np.ndarray, r: int, T: float,
+                  Sr: np.ndarray | None = None) -> DOBC:
+    """The sampled-data DOBC (:func:`dobsym._dobc_sampled.sampled_gains`) as a :class:`DOBC`,
+    with the reference gains of :func:`dobsym._dobc_reference.sampled_reference_gains`."""
+    from ._dobc_reference import sampled_reference_gains
     from ._dobc_sampled import sampled_gains
 
     sg = sampled_gains(model, g * R_, r, T)
+    Kr: tuple[np.ndarray, ...] = ()
+    if Sr is not None:
+        Kr = sampled_reference_gains(model, g * R_, Sr, r, T, sg)
+        check_all_finite("dobc", **{f"Kr[{i}]": k for i, k in enumerate(Kr)})
     q, m = model.q, model.m
     Kw = tuple(np.array(sg.Kw[:, i * q : (i + 1) * q]) for i in range(r + 1))
     Kv = -np.linalg.solve(sg.Rb, np.eye(m))
@@ -420,10 +491,11 @@ def _sampled_dobc(model: DisturbedModel, g: float, R_: np.ndarray, r: int, T: fl
     K = np.hstack([sg.Kx, sg.Kw])
     eig = np.linalg.eigvals(sg.Acl)
     bw = float(np.min(np.abs(np.log(eig)))) / T
-    for a in (R_, sg.S, sg.Kx, Kv, sg.Acl, Phi, K, *Kw):
+    for a in (R_, sg.S, sg.Kx, Kv, sg.Acl, Phi, K, *Kw, *Kr, *(() if Sr is None else (Sr,))):
         a.flags.writeable = False
     return DOBC(model=model, gamma=g, R=R_, r=r, S=sg.S, Kx=sg.Kx, Kv=Kv, Acl=sg.Acl, Phi=Phi,
-                Kw=Kw, K=K, are_residual=sg.dare_residual, convergence_bandwidth=bw, Ts=T)
+                Kw=Kw, K=K, are_residual=sg.dare_residual, convergence_bandwidth=bw, Ts=T,
+                Sr=Sr, Kr=Kr)
 
 
 def _check_dobc_inputs(model: DisturbedModel, gamma: float, R: ArrayLike | None,

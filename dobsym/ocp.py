@@ -28,6 +28,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._dobc import DOBC, dobc
+from ._dobc_reference import check_reference
 from ._linalg import cost_exponential
 from ._validation import as_vector, check_choice, check_finite, check_instance, check_positive
 from .errors import ArgumentTypeError, ModelError, OptionError, SolverError
@@ -122,8 +123,10 @@ def ocp_grid(
 
 
 def _collocation(opti: ca.Opti, model: DisturbedModel, gR: np.ndarray, sig: Signal,
-                 tg: np.ndarray, x0: np.ndarray, degree: int) -> tuple[ca.MX, ca.MX, ca.MX]:
-    """Legendre collocation of degree d; u piecewise constant; cost by the Gauss weights."""
+                 tg: np.ndarray, x0: np.ndarray, degree: int,
+                 track: tuple[Signal, np.ndarray] | None = None) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """Legendre collocation of degree d; u piecewise constant; cost by the Gauss weights
+    (``track`` = (rho, Sr): z = Cz x - Sr rho(t) at the collocation points)."""
     n, m, N = model.n, model.m, tg.size - 1
     tau = np.concatenate([[0.0], ca.collocation_points(degree, "legendre")])
     d = degree
@@ -158,30 +161,39 @@ def _collocation(opti: ca.Opti, model: DisturbedModel, gR: np.ndarray, sig: Sign
         opti.subject_to(xp == ca.repmat(hrow, n, 1) * rhs)
         end = end + D[j] * Xc[j - 1]
         zj = ca.mtimes(Cz, Xc[j - 1])
+        if track is not None:
+            zj = zj - ca.DM(track[1] @ track[0].many(tg[:-1] + tau[j] * h).T)
         cost = cost + B[j] * ca.sum2(ca.sum1(zj * zj) * hrow)
     opti.subject_to(X[:, 1:] == end)
     return X, U, cost
 
 
 def _shooting_blocks(model: DisturbedModel, gR: np.ndarray, h: float,
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     Sr: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Exact ZOH discretization and exact cost of one interval, w a degree-p polynomial.
 
     Extended state xi = [x; u; b] with w(t_k + s h) = sum_i b_i s^i / i! (b a nilpotent chain
-    in the normalized time s). Returns Phi = e^{F h} rows of x, and W = int xi' Q xi (Van Loan).
+    in the normalized time s); with a reference (selection ``Sr``) b continues with the chain
+    of rho, which enters z = Cz x - Sr rho but not the dynamics. Returns Phi = e^{F h} rows of
+    x, and W = int xi' Q xi (Van Loan).
     """
     n, m, q = model.n, model.m, model.q
     p1 = _FIT_NODES
-    ne = n + m + q * p1
+    nr = 0 if Sr is None else Sr.shape[1]
+    ne = n + m + (q + nr) * p1
     F = np.zeros((ne, ne))
     F[:n, :n] = model.A * h
     F[:n, n : n + m] = model.Bu * h
     F[:n, n + m : n + m + q] = model.Bw * h
-    for i in range(p1 - 1):
-        a = n + m + q * i
-        F[a : a + q, a + q : a + 2 * q] = np.eye(q)
-    Qe = np.zeros((ne, ne))
-    Qe[:n, :n] = (model.Cz.T @ model.Cz) * h
+    for k, a0 in ((q, n + m), (nr, n + m + q * p1)):
+        for i in range(p1 - 1):
+            a = a0 + k * i
+            F[a : a + k, a + k : a + 2 * k] = np.eye(k)
+    Cze = np.zeros((model.Cz.shape[0], ne))
+    Cze[:, :n] = model.Cz
+    if Sr is not None:
+        Cze[:, n + m + q * p1 : n + m + q * p1 + nr] = -Sr
+    Qe = Cze.T @ Cze * h
     Qe[n : n + m, n : n + m] = gR * h
     Phi, W = cost_exponential(F, Qe)
     return Phi[:n], W
@@ -201,8 +213,10 @@ def _fit_coefficients(sig: Signal, a: float, h: float) -> np.ndarray:
 
 
 def _shooting(opti: ca.Opti, model: DisturbedModel, gR: np.ndarray, sig: Signal,
-              tg: np.ndarray, x0: np.ndarray) -> tuple[ca.MX, ca.MX, ca.MX]:
+              tg: np.ndarray, x0: np.ndarray,
+              track: tuple[Signal, np.ndarray] | None = None) -> tuple[ca.MX, ca.MX, ca.MX]:
     n, m, N = model.n, model.m, tg.size - 1
+    Sr = None if track is None else track[1]
     h = np.diff(tg)
     cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
     Pxu, Wxu, Wlin, const = [], [], [], 0.0
@@ -210,9 +224,11 @@ def _shooting(opti: ca.Opti, model: DisturbedModel, gR: np.ndarray, sig: Signal,
     for k in range(N):
         key = round(float(h[k]), 14)
         if key not in cache:
-            cache[key] = _shooting_blocks(model, gR, float(h[k]))
+            cache[key] = _shooting_blocks(model, gR, float(h[k]), Sr)
         Phi, W = cache[key]
         b = _fit_coefficients(sig, float(tg[k]), float(h[k]))
+        if track is not None:
+            b = np.concatenate([b, _fit_coefficients(track[0], float(tg[k]), float(h[k]))])
         Pxu.append(ca.DM(Phi[:, : n + m]))
         D[:, k] = Phi[:, n + m :] @ b
         Wxu.append(ca.DM(W[: n + m, : n + m]))
@@ -245,6 +261,8 @@ def solve_preview_ocp(
     grading: float = 2.0,
     degree: int = 3,
     ipopt_options: Mapping[str, Any] | None = None,
+    reference: Disturbance | None = None,
+    reference_selection: ArrayLike | None = None,
 ) -> PreviewOCPSolution:
     """Solve the finite-horizon preview problem (3.1) for a known w with CasADi Opti + IPOPT.
 
@@ -281,6 +299,13 @@ def solve_preview_ocp(
     ipopt_options : mapping, optional
         Options passed to ``Opti.solver("ipopt", ...)`` over the silent defaults
         (``{"ipopt.max_iter": 1}`` ...).
+    reference : callable or (t_samples, rho_samples), optional
+        The tracking cost: z = Cz x - Sr rho(t) in (2.9) for a reference known on
+        [t0, t0 + T] (like w: a callable t -> R^{n_rho} or samples); the terminal weight stays
+        x(T)' S_T x(T). This is the problem whose first control ``dobc(..., reference=)``
+        gives for a polynomial rho (:mod:`dobsym._dobc_reference`).
+    reference_selection : (n_z, n_rho) array_like, optional
+        Sr; the identity by default (rho has n_z channels).
 
     Returns
     -------
@@ -309,11 +334,12 @@ def solve_preview_ocp(
     sig = Signal(w, model.q)
     tg = ocp_grid(T_, N_, t0=t0_, grid=grid, grading=grading)
     sig.check_covers(float(tg[0]), float(tg[-1]))
+    track = _tracking(model, reference, reference_selection, tg)
     opti = ca.Opti()
     if method == "collocation":
-        X, U, cost = _collocation(opti, model, gR, sig, tg, x0v, int(degree))
+        X, U, cost = _collocation(opti, model, gR, sig, tg, x0v, int(degree), track)
     else:
-        X, U, cost = _shooting(opti, model, gR, sig, tg, x0v)
+        X, U, cost = _shooting(opti, model, gR, sig, tg, x0v, track)
     if terminal == "are":
         xT = X[:, -1]
         cost = cost + ca.bilin(ca.DM(design.S), xT, xT)
@@ -358,6 +384,22 @@ def solve_preview_ocp(
         grid=grid,
         terminal=terminal,
     )
+
+
+def _tracking(model: DisturbedModel, reference: Disturbance | None,
+              selection: ArrayLike | None, tg: np.ndarray) -> tuple[Signal, np.ndarray] | None:
+    """(rho, Sr) of the tracking cost, checked (ModelError naming the argument), or None."""
+    if reference is None:
+        if selection is not None:
+            raise ModelError("reference_selection needs a reference")
+        return None
+    Sr = check_reference(model, True if selection is None else selection,
+                         name="reference_selection")
+    if Sr is None:  # reference_selection=False
+        raise ModelError("reference_selection must be a selection matrix with the rows of Cz")
+    rho = Signal(reference, Sr.shape[1], name="reference")
+    rho.check_covers(float(tg[0]), float(tg[-1]))
+    return rho, Sr
 
 
 # --------------------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ LAYERS: dict[str, int] = {
     "_dobc": 2, "preview": 2, "ocp": 2, "observer": 2, "lmi": 2, "predictor": 2,
     "stability": 2, "_placement": 2, "_dobc_sampled": 2, "_discrete_eso": 2,
     "_lmi_discrete": 2, "_lmi_search": 2,
+    "_dobc_reference": 2, "_reference_filter": 2,
     # 3: controller
     "_controller_base": 3, "_controller": 3,
     "_interop_controller": 3,  # a controller as a python-control system

@@ -73,6 +73,16 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
     "dobc nan": (lambda e: dobsym.dobc(e["model"], NAN, 1.0), "gamma"),
     "dobc option": (lambda e: dobsym.dobc(e["model"], 1.0, 1.0, r=-1), "r"),
     "dobc kind": (lambda e: dobsym.dobc("model", 1.0), "model"),
+    "dobc reference": (lambda e: dobsym.dobc(e["model"], 1.0, reference=np.eye(2)),
+                       "reference"),
+    "dobc reference kind": (lambda e: dobsym.dobc(e["model"], 1.0, reference="all"),
+                            "reference"),
+    "DOBC.u rho_r": (lambda e: dobsym.dobc(e["model"], 1.0, reference=True).u(
+        [0.0], [0.0], [1.0, 2.0]), "rho_r"),
+    "reference_filter nan": (lambda e: dobsym.reference_filter(1, NAN, 0.01), "bandwidth"),
+    "reference_filter option": (lambda e: dobsym.reference_filter(-1, 1.0, 0.01), "order"),
+    "ReferenceFilter.run shape": (lambda e: dobsym.reference_filter(1, 1.0, 0.01).run(
+        np.zeros((3, 2))), "samples"),
     "rejection_gain shape": (lambda e: dobsym.rejection_gain(e["model"], [[1.0, 2.0]],
                                                              [[1.0]]), "Kx"),
     "rejection_gain nan": (lambda e: dobsym.rejection_gain(e["model"], [[1.0]], [[NAN]]),
@@ -119,6 +129,12 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
     "solve_preview_ocp ipopt": (lambda e: dobsym.solve_preview_ocp(
         e["model"], 1.0, 1.0, [1.0], _w, T=1.0, N=10, ipopt_options={"tol": 1e-9}),
         "ipopt_options"),
+    "solve_preview_ocp reference": (lambda e: dobsym.solve_preview_ocp(
+        e["model"], 1.0, 1.0, [1.0], _w, T=1.0, N=10, reference=lambda t: [1.0, 2.0]),
+        "reference"),
+    "solve_preview_ocp reference_selection": (lambda e: dobsym.solve_preview_ocp(
+        e["model"], 1.0, 1.0, [1.0], _w, T=1.0, N=10, reference=_w,
+        reference_selection=np.ones((2, 1))), "reference_selection"),
     "backward_sweep shape": (lambda e: dobsym.backward_sweep(e["model"], 1.0, np.eye(2), _w,
                                                              T=1.0), "R"),
     "backward_sweep nan": (lambda e: dobsym.backward_sweep(e["model"], 1.0, 1.0, _w, T=NAN),
