@@ -84,21 +84,22 @@ def _dobc_first_control(design, x0, wc, rc):
             + design.Kr_stacked @ derivatives(rc, r))
 
 
+@pytest.mark.parametrize("method", ["collocation", "multiple_shooting"])
 @pytest.mark.parametrize("name", list(CASES))
-def test_first_control_equals_tracking_preview_ocp(name):
+def test_first_control_equals_tracking_preview_ocp(name, method):
     model, gamma, R, r, ref, Sr, x0, wc, rc, T, _ = _case(name)
     design = dobsym.dobc(model, gamma, R, r=r, reference=ref)
     u_dobc = _dobc_first_control(design, x0, wc, rc)
     # the graded grid's error falls like N^-2 (mimo, measured: 6.4e-4 at N = 200, 1.6e-4 at
     # N = 400; the same with multiple shooting)
     sol = dobsym.solve_preview_ocp(model, gamma, R, x0, polynomial(wc), T=T, N=400,
-                                   grid="graded", reference=polynomial(rc),
+                                   grid="graded", method=method, reference=polynomial(rc),
                                    reference_selection=Sr)
     err = float(np.linalg.norm(u_dobc - sol.u[0]) / np.linalg.norm(sol.u[0]))
     # the reference matters: without its feedforward the law is far from the optimum
     u_blind = u_dobc - design.Kr_stacked @ derivatives(rc, r)
     blind = float(np.linalg.norm(u_blind - sol.u[0]) / np.linalg.norm(sol.u[0]))
-    print(f"{name}: u_dobc = {u_dobc}, OCP u[0] = {sol.u[0]}, relative error {err:.2e} "
+    print(f"{name} {method}: u_dobc = {u_dobc}, OCP u[0] = {sol.u[0]}, relative error {err:.2e} "
           f"(without Kr: {blind:.2e})")
     assert err <= 1e-3
     assert blind > 0.05
@@ -122,6 +123,21 @@ def test_sampled_first_control_equals_tracking_preview_ocp(name):
           f"{err:.2e} (without Kr: {blind:.2e})")
     assert err <= 1e-6  # exact over held inputs (the issue asks 1e-3)
     assert blind > 0.05
+
+
+def test_sampled_reference_gains_tend_to_the_continuous_ones_at_first_order():
+    """|Kr(Ts) - Kr| / |Kr| ~ c Ts: halving Ts halves the gap (the limit Ts -> 0 of the held
+    input is Thm 3.3.1's law, as for Kx and Kw in tests/test_sampled.py)."""
+    model, gamma, R, r, ref, *_ = _case("mimo")
+    Kr = dobsym.dobc(model, gamma, R, r=r, reference=ref).Kr_stacked
+    gaps = []
+    for Ts in (0.02, 0.01, 0.005):
+        Krs = dobsym.dobc(model, gamma, R, r=r, Ts=Ts, reference=ref).Kr_stacked
+        gaps.append(float(np.linalg.norm(Krs - Kr) / np.linalg.norm(Kr)))
+    ratios = [gaps[0] / gaps[1], gaps[1] / gaps[2]]
+    print(f"mimo: |Kr(Ts) - Kr| / |Kr| = {gaps}, ratios {ratios}")
+    assert gaps[-1] < 0.05
+    assert all(1.8 < q < 2.2 for q in ratios)
 
 
 def test_tracking_leaves_the_disturbance_gains_unchanged():
@@ -170,19 +186,27 @@ def ideal_equilibrium(design, rho: np.ndarray, w: np.ndarray) -> tuple[np.ndarra
     return x, design.Kx @ x + ff
 
 
+@pytest.mark.parametrize("Ts", [None, 0.1])
 @pytest.mark.parametrize("name", ["scalar", "mimo"])
-def test_steady_state_is_the_static_optimum_with_an_offset(name):
+def test_steady_state_is_the_static_optimum_with_an_offset(name, Ts):
     """A invertible (both plants): the loop settles at the static optimum of the docstring,
-    with z != 0, as derived (no integral action in the plant)."""
+    with z != 0, as derived (no integral action in the plant); continuous and sampled."""
     model, gamma, R, r, ref, Sr, *_ = _case(name)
     Sr = np.eye(model.Cz.shape[0]) if Sr is None else Sr
-    design = dobsym.dobc(model, gamma, R, r=r, reference=ref)
+    design = dobsym.dobc(model, gamma, R, r=r, reference=ref, Ts=Ts)
     rng = np.random.default_rng(3)
     rho, w = rng.normal(size=Sr.shape[1]), rng.normal(size=model.q)
-    x, u = ideal_equilibrium(design, rho, w)
+    if Ts is None:
+        x, u = ideal_equilibrium(design, rho, w)
+    else:  # the fixed point of x+ = Ad x + Bd u + Bwd w under the sampled law
+        Ad, Bd = _held(model.A, np.hstack([model.Bu, model.Bw]), Ts)
+        Bu_d, Bw_d = Bd[:, : model.m], Bd[:, model.m :]
+        ff = design.Kw[0] @ w + design.Kr[0] @ rho
+        x = np.linalg.solve(np.eye(model.n) - Ad - Bu_d @ design.Kx, Bu_d @ ff + Bw_d @ w)
+        u = design.Kx @ x + ff
     xs, us = static_optimum(model, design.gamma * design.R, Sr, rho, w)
     z, zs = model.Cz @ x - Sr @ rho, model.Cz @ xs - Sr @ rho
-    print(f"{name}: z_ss = {z}, static optimum z = {zs}, u_ss = {u}, static {us}")
+    print(f"{name} Ts={Ts}: z_ss = {z}, static optimum z = {zs}, u_ss = {u}, static {us}")
     assert np.allclose(u, us, rtol=1e-9, atol=1e-12)
     assert np.allclose(z, zs, rtol=1e-9, atol=1e-12)
     assert np.linalg.norm(z) > 1e-2 * np.linalg.norm(rho)
