@@ -200,6 +200,56 @@ def test_interconnect_with_the_controller_iosystem_reproduces_simulate(case):
         assert np.abs(resp.outputs[pz:]).max() <= 2.0
 
 
+def test_predictor_controller_with_a_delayed_plant_reproduces_simulate():
+    # the input delay h = 3 Ts as python-control sees it: the sampled plant fed through a
+    # discrete delay line u[k-3]
+    ctrl = _delayed_controller()
+    model, Ts, d = ctrl.model, ctrl.Ts, ctrl.delay_samples
+    x0, dval, N = np.array([0.3, -0.2]), np.array([0.4]), 200
+    ref = dobsym.simulate(linear_plant(model), ctrl, t_final=N * Ts, x0=x0, exogenous=dval,
+                          integrator="rk", substeps=40)
+    plant = control.sample_system(
+        dobsym.to_statespace(model.replace(delay=0.0), inputs=["ud[0]", "d[0]"]), Ts,
+        method="zoh")
+    shift = np.eye(d, k=-1)  # s_{k+1} = [u_k; s_1; ...], output s_d = u_{k-d}
+    line = control.ss(shift, np.eye(d, 1), np.eye(1, d, k=d - 1), 0, dt=Ts,
+                      inputs=["u[0]"], outputs=["ud[0]"])
+    loop = control.interconnect([plant, line, dobsym.controller_iosystem(ctrl)],
+                                inputs=["d[0]"], outputs=["y", "z", "u"])
+    xc0 = np.concatenate([ctrl.initial_state(y0=model.Cy @ x0), np.zeros(1)])
+    resp = control.input_output_response(loop, Ts * np.arange(N + 1), np.full(N + 1, dval[0]),
+                                         np.concatenate([x0, np.zeros(d), xc0]),
+                                         return_states=True)
+    for name, got, want in (("x", resp.states[:2].T, ref.x),
+                            ("u", resp.outputs[-1:].T, ref.u_command)):
+        err = np.abs(got - want).max() / np.abs(want).max()
+        print(f"predictor: {name} relative {err:.1e}")
+        assert err <= 1e-9, name
+
+
+def test_continuous_controller_iosystem_reproduces_continuous_simulate():
+    # a continuous-time controller (Ts=None) with the continuous plant: both integrate the
+    # loop (dobsym: CVODES at rtol 1e-12 over each output period; python-control: DOP853)
+    model = dc_motor()
+    eso = ESO(model, 1)
+    ctrl = dobsym.controller(dobsym.dobc(model, 1e-3, 1.0, r=1), eso,
+                             eso.place(np.linspace(-40.0, -80.0, 7)))
+    x0, dval, T = np.array([0.1, 0.0, 0.0]), np.array([0.002, 0.5]), 0.2
+    ref = dobsym.simulate(linear_plant(model), ctrl, t_final=T, x0=x0, exogenous=dval,
+                          dt=1e-3, integrator="cvodes", rtol=1e-12, atol=1e-14)
+    loop = control.interconnect([dobsym.to_statespace(model), dobsym.controller_iosystem(ctrl)],
+                                inputs=["d[0]", "d[1]"], outputs=["y", "z", "u"])
+    resp = control.input_output_response(
+        loop, ref.t, np.tile(dval[:, None], (1, ref.t.size)), np.concatenate([x0, np.zeros(7)]),
+        solve_ivp_method="DOP853", solve_ivp_kwargs={"rtol": 1e-12, "atol": 1e-14},
+        return_states=True)
+    for name, got, want in (("x", resp.states[:3].T, ref.x),
+                            ("u", resp.outputs[-1:].T, ref.u_command)):
+        err = np.abs(got - want).max() / np.abs(want).max()
+        print(f"continuous: {name} relative {err:.1e}")
+        assert err <= 1e-8, name
+
+
 # --- nonlinear plants -------------------------------------------------------------------------
 
 
@@ -233,23 +283,26 @@ def test_nlsys_plant_simulated_by_dobsym_equals_python_control():
     ctrl = dobsym.controller(np.zeros((1, 3)), eso, eso.bandwidth(5.0), Ts=0.01,
                              certify=False)
     T, x0 = 3.0, np.array([0.8, -0.5])
+    # dobsym's plant integrated by RK4 (50 steps per period of 10 ms, error below 1e-12
+    # here) and by CVODES at rtol 1e-12; python-control by DOP853 at rtol 1e-13
+    integrators = {"rk": ({"integrator": "rk", "substeps": 50}, 1e-10),
+                   "cvodes": ({"integrator": "cvodes", "rtol": 1e-12, "atol": 1e-14}, 1e-8)}
     for g in (9.81, 3.7):  # nominal, and a parameter passed per run
-        # RK4 with 50 steps per period of 10 ms: its error is below 1e-12 here. (CVODES gave
-        # the same 1.4e-8 deviation for every rtol from 1e-4 to 1e-12 when this was written:
-        # simulate's rtol/atol did not reach the integrator, see the report of issue 15.)
-        res = dobsym.simulate(plant, ctrl, t_final=T, x0=x0,
-                              exogenous=lambda t: 0.1 + 0.5 * t,  # linear: exact for both
-                              integrator="rk", substeps=50, params={"g": g})
-        t = res.t
+        t = 0.01 * np.arange(301)
         resp = control.input_output_response(
             sys, t, np.vstack([np.full(t.size, u_op), 0.1 + 0.5 * t]), x0,
             params={"g": g}, solve_ivp_method="DOP853",
             solve_ivp_kwargs={"rtol": 1e-13, "atol": 1e-14}, return_states=True)
-        err = np.abs(resp.states.T - res.x).max() / np.abs(res.x).max()
-        print(f"g = {g}: dobsym vs python-control open loop, relative {err:.1e}")
-        assert err <= 1e-10
-        # measure = pos(x) - pos(x_op), python-control's output
-        assert np.allclose(res.y[:, 0], resp.outputs[0], rtol=0, atol=1e-10)
+        for name, (kw, tol) in integrators.items():
+            res = dobsym.simulate(plant, ctrl, t_final=T, x0=x0,
+                                  exogenous=lambda t: 0.1 + 0.5 * t,  # linear: exact for both
+                                  params={"g": g}, **kw)
+            assert np.allclose(res.t, t, rtol=0, atol=1e-12)
+            err = np.abs(resp.states.T - res.x).max() / np.abs(res.x).max()
+            print(f"g = {g}, {name}: dobsym vs python-control open loop, relative {err:.1e}")
+            assert err <= tol
+            # measure = pos(x) - pos(x_op), python-control's output
+            assert np.allclose(res.y[:, 0], resp.outputs[0], rtol=0, atol=tol)
 
 
 # --- bad inputs -----------------------------------------------------------------------------------
