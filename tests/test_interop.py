@@ -137,6 +137,24 @@ def test_controller_statespace_equals_the_step_recursion(kind):
     assert err <= 1e-10
 
 
+@pytest.mark.parametrize("case", ["dc_motor", "maglev"])
+def test_feedback_with_the_controller_statespace_has_the_certified_spectrum(case):
+    # control.feedback of the ZOH-sampled plant (u -> y) and the linear realisation: its
+    # eigenvalues are those of dobsym's sampled-loop certificate (SampledController.
+    # sampled_loop, built from the exact discretization, not from python-control)
+    model, ctrl = (dc_motor(), dc_motor_controller()) if case == "dc_motor" else maglev_case()
+    P = control.sample_system(dobsym.to_statespace(model), ctrl.Ts, method="zoh")
+    Pyu = P[[f"y[{i}]" for i in range(model.p)], [f"u[{i}]" for i in range(model.m)]]
+    loop = control.feedback(Pyu, dobsym.controller_statespace(ctrl), sign=1)
+    got = np.linalg.eigvals(loop.A)
+    want = ctrl.sampled_loop().eigenvalues
+    assert got.size == want.size
+    gap = max(np.abs(want - g).min() for g in got)  # each eigenvalue found in the other set
+    gap = max(gap, max(np.abs(got - w).min() for w in want))
+    print(f"{case}: spectral radius {ctrl.spectral_radius:.6f}, eigenvalue gap {gap:.1e}")
+    assert gap <= 1e-8
+
+
 def test_continuous_controller_statespace_is_the_eso_with_its_law():
     model = dc_motor()
     eso = ESO(model, 1)
