@@ -18,6 +18,7 @@ process workers and spawned processes alike.
 
 from __future__ import annotations
 
+import importlib
 import inspect
 import itertools
 import multiprocessing
@@ -32,21 +33,23 @@ from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, T
 from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
+from types import MappingProxyType, SimpleNamespace
 from typing import Any, TextIO
 
+import casadi as ca
 import numpy as np
 
 from ._campaign_cache import cache_folder, chunk_keys, read_chunk, write_chunk
 from ._campaign_result import CampaignResult, FanSpec, fan_spec
 from ._controller_base import SampledController
-from ._simloop import Loop, build_loop, run_loop
+from ._simloop import Loop, LoopRun, build_loop, run_loop
 from ._simulate import (
     IntegratorOptions,
     SimulationDiverged,
     SimulationResult,
     _collect,
     _initial_state,
+    _metrics,
     _Run,
     _setup,
     simulate,
@@ -124,11 +127,12 @@ class _Job:
     keep: frozenset[int]
     fan: FanSpec | None = None
     loops: dict[tuple, Loop] = field(default_factory=dict)
+    traced: dict[int, object] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def __getstate__(self) -> dict[str, Any]:  # for Dask process workers: no lock, no loops
+    def __getstate__(self) -> dict[str, Any]:  # for process workers: no lock, no loops
         state = dict(self.__dict__)
-        state["loops"], state["lock"] = {}, None
+        state["loops"], state["traced"], state["lock"] = {}, {}, None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -146,21 +150,67 @@ class _Job:
             kw["noise"] = self.V[iv]
         sim = {k: kw.get(k) for k in (*_SIM_KEYS, "t_final", "noise", "params")}
         sim["time_unit"] = kw.get("time_unit") or "s"
+        sim["exogenous"] = self.exogenous(isc, sim["exogenous"])
         return _setup(self.plant, self.controller, self.opts, sim), kw
+
+    def exogenous(self, isc: int, exo: object) -> object:
+        """A callable ``exogenous`` of scenario ``isc`` as the SX Function of the time it
+        gives, traced once per scenario (not once per run); anything else unchanged (and a
+        callable that does not trace is left to ``simulate``'s validation)."""
+        if not callable(exo) or isinstance(exo, ca.Function):
+            return exo
+        with self.lock:
+            if isc not in self.traced:
+                t = ca.SX.sym("t")
+                try:
+                    out = exo(t)
+                    self.traced[isc] = (ca.Function("exogenous_t", [t], [ca.vec(ca.SX(out))])
+                                        if not isinstance(out, Mapping) else exo)
+                except Exception:
+                    self.traced[isc] = exo
+            return self.traced[isc]
 
     def loop(self, i: int, run: _Run) -> Loop:
         """The loop of run ``i``: built once per scenario and noise structure."""
         spec = run.spec
         q = None if spec.quantize is None else tuple(spec.quantize.tolist())
-        key = (int(self.idx[i, 2]), spec.noise, spec.process_noise, q)
+        compiler = _compiler(self.opts, spec, run.t_grid.size - 1)
+        key = (int(self.idx[i, 2]), spec.noise, spec.process_noise, q, spec.method,
+               spec.substeps, compiler)
         with self.lock:
             if key not in self.loops:
-                self.loops[key] = build_loop(spec, self.opts.compiler)[0]
+                self.loops[key] = build_loop(spec, compiler)[0]
             return self.loops[key]
 
 
+def _compiler(opts: IntegratorOptions, spec: Any, steps: int) -> str | None:
+    """The compiler of one run as :func:`dobsym.simulate` chooses it: its per-run choice
+    (``choose_compiler`` of the engine's integrator module, where the default is "auto"),
+    else the option's compiler."""
+    try:
+        choose = importlib.import_module(f"{__package__}._integrator").choose_compiler
+    except (ImportError, AttributeError):
+        return opts.compiler
+    return choose(opts, spec, steps)[0]
+
+
+def _signals(run: _Run, raw: LoopRun) -> SimpleNamespace | None:
+    """The recorded t, x, y, u, z of a run that finished, as views of the raw loop output
+    (the columns :func:`dobsym.simulate`'s result is made of); None when it did not finish."""
+    if raw.failure is not None or not np.all(raw.samples[-1, :] > 0.5):
+        return None
+    spec, cols, off = run.spec, [], 0
+    for size in spec.sample_sizes:
+        cols.append(raw.samples[off:off + size, :].T)
+        off += size
+    y, _, ua, _, z, _ = cols
+    return SimpleNamespace(t=run.t_grid, x=raw.states[:spec.nx, :].T, y=y, u=ua, z=z)
+
+
 def _one(job: _Job, i: int) -> dict[str, Any]:
-    """Run ``i``: its metrics, status, reason, parameter vector (and trace when kept)."""
+    """Run ``i``: its metrics, status, reason, parameter vector (and trace when kept). A run
+    that finished and needs no result object (default metrics, trace not kept) takes its
+    metrics straight from the loop's output, by the function ``simulate`` uses."""
     out: dict[str, Any] = {"p": [], "status": "ok", "reason": "", "metrics": {}}
     try:
         run, kw = job.setup(i)
@@ -168,13 +218,17 @@ def _one(job: _Job, i: int) -> dict[str, Any]:
         loop = job.loop(i, run)
         s0 = _initial_state(run, kw.get("eta_hat0"), kw.get("u_prev"))
         raw = run_loop(loop, s0, run.t_grid, run.inputs)
-        res = _collect(run, raw, {"compiled": loop.compiled, "run_time": raw.run_time})
-        values = res.metrics if job.metrics is None else job.metrics(res)
+        sig: Any = _signals(run, raw) if job.metrics is None and i not in job.keep else None
+        if sig is not None:
+            values: Mapping[str, float] = _metrics(run, raw, sig.z, sig.u, sig.t, sig.t.size)
+        else:
+            sig = _collect(run, raw, {"compiled": loop.compiled, "run_time": raw.run_time})
+            values = sig.metrics if job.metrics is None else job.metrics(sig)
+            if i in job.keep:
+                out["trace"] = {k: np.asarray(getattr(sig, k)) for k in _TRACES}
         out["metrics"] = {str(k): float(v) for k, v in dict(values).items()}
-        if i in job.keep:
-            out["trace"] = {k: np.asarray(getattr(res, k)) for k in _TRACES}
         if job.fan is not None:
-            out["fan"] = job.fan.values(res)
+            out["fan"] = job.fan.values(sig)
     except SimulationDiverged as exc:
         out["status"], out["reason"] = "diverged", str(exc)
     except Exception as exc:  # a failed run is recorded, never fatal to the campaign
@@ -538,6 +592,9 @@ def campaign(
     _execute(job, todo, chunks, paths, engine, dask_client, n_workers, done)
     return _assemble(job, [r for r in results if r is not None], {
         "engine": engine, "workers": n_workers if engine != "dask" else None,
-        "integrator": opts.describe(), "chunks": len(chunks), "chunks_computed": len(todo),
+        "integrator": opts.describe(), "method": probe.spec.method,
+        "substeps": probe.spec.substeps if probe.spec.method == "rk" else None,
+        "compiler": _compiler(opts, probe.spec, probe.t_grid.size - 1), "chunks": len(chunks),
+        "chunks_computed": len(todo),
         "chunks_cached": len(cached), "run_time": time.perf_counter() - t_start,
         "cache": None if folder is None else str(folder)}, probe.time_unit)

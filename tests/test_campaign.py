@@ -16,6 +16,7 @@ import dobsym
 from dobsym import DobsymError, campaign, simulate
 from dobsym.examples import maglev
 from dobsym.examples.maglev_study import controllers as maglev_controllers
+from dobsym.examples.maglev_study import rail_sine_velocity
 from dobsym.noise import White
 from dobsym.observer import ESO
 
@@ -68,6 +69,22 @@ def test_maglev_campaign_is_separate_simulate_calls(mag):
     for i, p in enumerate(P):
         _same_as_simulate(res, i, simulate(case, ctl, t_final=0.2, exogenous=0.05, params=p))
     assert len(set(res.metrics["cost"])) == 3  # the parameter did reach the plant
+
+
+def test_maglev_metrics_without_traces_are_simulate_s_bit_for_bit(mag):
+    # no trace kept: the metrics come from the loop's output without a result object, the
+    # callable rail velocity (Fig. 3.2) is traced once for the scenario, not once per run
+    case, ctl = mag
+    m0 = case.params["m_c"]
+    P = [{"m_c": m0 * f, "R_c": 10.0 * g} for f, g in ((0.95, 1.1), (1.0, 1.0), (1.05, 0.9))]
+    V = [White(1e-5, seed=s) for s in (7, 8, 9)]
+    kw = dict(t_final=0.3, exogenous=rail_sine_velocity)
+    res = campaign(case, ctl, params=P, noise=V, fan="z", workers=2, chunk=2, **kw)
+    assert res.ok.all()
+    for i in range(3):
+        sim = simulate(case, ctl, params=P[i], noise=V[i], **kw)
+        assert {k: res.metrics[k][i] for k in sim.metrics} == dict(sim.metrics)
+        np.testing.assert_array_equal(res.fan["values"][i], sim.z[:, 0])
 
 
 def test_dc_motor_grid_of_params_and_seeds_is_separate_simulate_calls(motor):
