@@ -10,7 +10,8 @@ composed with the controller's ``step``; ``s`` is the loop state ``[x; eta; u bu
 the signals recorded at t_k and ``quad`` the integrals of the cost (2.9) over the period. A
 state that leaves its bounds or becomes non-finite freezes the loop (the integrator is no
 longer called). With RK4 the step is one expanded SX Function, which can be JIT-compiled to C
-(:func:`jit`). :func:`run_loop` repeats it by ``mapaccum`` in chunks, straight into numpy.
+(:func:`jit`, cached in the process and on disk). :func:`run_loop` repeats it by ``mapaccum``
+in chunks, straight into numpy.
 
 The optional inputs exist only when used (a run without noise or parameters builds today's
 two-input step): ``v_k`` the measurement noise added to y_k before the controller sees it
@@ -22,11 +23,6 @@ serves every parameter set.
 
 from __future__ import annotations
 
-import hashlib
-import os
-import shlex
-import shutil
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -36,17 +32,14 @@ import casadi as ca
 import numpy as np
 
 from ._controller_base import SampledController
-from .errors import ArgumentTypeError
+from ._jitcache import _JIT_CACHE as _JIT_CACHE  # the process cache, seen from here
+from ._jitcache import jit, jit_cached, resolve_compiler
 from .plant import NonlinearPlant
 
-__all__ = ["Loop", "LoopRun", "LoopSpec", "build_loop", "jit", "resolve_compiler", "run_loop",
-           "segment"]
+__all__ = ["Loop", "LoopRun", "LoopSpec", "build_loop", "jit", "mode_rate", "resolve_compiler",
+           "run_loop", "segment"]
 
 _CHUNK = 2000  # steps per compiled mapaccum call
-_JIT_FLAGS = ("-O2",)
-# (compiler, sha256 of the step) -> (compiled step, its mapaccum loops by length)
-_JIT_CACHE: dict[tuple[str, str], tuple[ca.Function, dict[int, ca.Function]]] = {}
-_JIT_CACHE_SIZE = 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,6 +138,7 @@ class Loop:
     compile_time: float
     loops: dict[int, ca.Function]
     inputs: tuple[str, ...] = ()  # the optional inputs after (s, t_k), in order
+    origin: str = ""  # of the compiled step: "built", "disk cache", "process cache"
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,58 +202,6 @@ def _guard(plugin: str, integ: ca.Function, hold: ca.Function, alive: ca.MX,
     return [ca.if_else(alive, ai, bi) for ai, bi in zip(a, b, strict=True)]
 
 
-def resolve_compiler(compile: bool | str) -> str | None:
-    """The compiler command of the ``compile`` option (None: run in the virtual machine)."""
-    if isinstance(compile, bool):
-        return (os.environ.get("CC") or "gcc").strip() if compile else None
-    if isinstance(compile, str) and compile.strip():
-        return compile.strip()
-    raise ArgumentTypeError(f"compile must be True, False or a C compiler command (str); got "
-                    f"{compile!r}")
-
-
-def jit(fn: ca.Function, compiler: str) -> tuple[ca.Function, dict[int, ca.Function], float,
-                                                 str | None]:
-    """JIT-compile the SX Function ``fn`` with ``compiler`` (CasADi shell compiler, -O2).
-
-    Returns ``(function, loops, seconds, failure)``, ``loops`` the (cached) mapaccum Functions
-    of the compiled step by length; on failure ``fn`` itself, no loops and the reason. The
-    result is cached per process on (compiler, serialized ``fn``). Sources and objects are
-    written to a fresh temporary directory (no collision between parallel or repeated runs),
-    removed once the library is loaded.
-    """
-    key = (compiler, hashlib.sha256(fn.serialize().encode()).hexdigest())
-    if key in _JIT_CACHE:
-        return (*_JIT_CACHE[key], 0.0, None)
-    try:
-        words = shlex.split(compiler)
-    except ValueError:
-        words = []
-    if not words or shutil.which(words[0]) is None:
-        return fn, {}, 0.0, f"the C compiler {compiler!r} was not found"
-    t0 = time.perf_counter()
-    tmp = tempfile.mkdtemp(prefix="dobsym_jit_")
-    try:
-        sx = fn.sx_in()
-        opts: dict[str, Any] = {
-                "jit": True, "compiler": "shell", "jit_name": fn.name(), "jit_cleanup": False,
-                "jit_temp_suffix": True,
-                "jit_options": {"compiler": compiler, "flags": list(_JIT_FLAGS),
-                                "verbose": False, "directory": tmp + os.sep, "cleanup": False}}
-        out = ca.Function(fn.name(), sx, fn.call(sx), fn.name_in(), fn.name_out(), opts)
-    except RuntimeError as exc:
-        lines = [ln for ln in str(exc).strip().splitlines() if ln.strip()]
-        return fn, {}, time.perf_counter() - t0, (lines[-1] if lines else "compilation failed")
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)  # the loaded library stays mapped
-    if len(_JIT_CACHE) >= _JIT_CACHE_SIZE:
-        _JIT_CACHE.pop(next(iter(_JIT_CACHE)))
-    _JIT_CACHE[key] = (out, {})
-    return out, _JIT_CACHE[key][1], time.perf_counter() - t0, None
-
-
-
-
 def _extra_syms(spec: LoopSpec, kind: Any) -> dict[str, Any]:
     """Symbols (SX or MX, ``kind``) of the optional inputs, by name."""
     return {name: kind.sym(name, size) for name, size in spec.inputs()}
@@ -307,22 +249,64 @@ def _alive(spec: LoopSpec, X: ca.MX) -> ca.MX:
     return ca.mmin(ca.logic_and(finite, inside))
 
 
-def _continuous_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, dict[str, ca.MX], ca.MX,
-                                              Sequence[ca.MX]]:
-    """A continuous controller integrated together with the plant over one output period."""
+def _continuous_dae(spec: LoopSpec) -> dict[str, ca.SX]:
+    """Plant and continuous controller over one output period, time scaled to tau in [0, 1]:
+    state [x; eta], parameters (t0, h[, v_k][, w_k][, p])."""
     ctrl = spec.controller
     rhs_c, out_c = ctrl.rhs, ctrl.output  # type: ignore[attr-defined]  # a continuous Controller
-    nx, l = spec.nx, ctrl.eso.l
-    xs, eta_s = ca.SX.sym("x", nx), ca.SX.sym("eta", l)
+    xs, eta_s = ca.SX.sym("x", spec.nx), ca.SX.sym("eta", ctrl.eso.l)
     tau, t0s, hs = ca.SX.sym("tau"), ca.SX.sym("t0"), ca.SX.sym("h")
     u_cmd = out_c(eta_s)
     ua = _sat(u_cmd, *spec.actuator)
     ex_s = _extra_syms(spec, ca.SX)
     xdot, quad = _plant_dae(spec, xs, ua, t0s + hs * tau, ex_s)
-    dae = {"x": ca.vertcat(xs, eta_s), "p": ca.vertcat(t0s, hs, *ex_s.values()), "t": tau,
-           "ode": hs * ca.vertcat(xdot, rhs_c(eta_s, _measured(spec, xs, ex_s), u_cmd)),
-           "quad": hs * quad}
-    seg = segment(dae, spec.method, spec.cvodes, spec.substeps)
+    return {"x": ca.vertcat(xs, eta_s), "p": ca.vertcat(t0s, hs, *ex_s.values()), "t": tau,
+            "ode": hs * ca.vertcat(xdot, rhs_c(eta_s, _measured(spec, xs, ex_s), u_cmd)),
+            "quad": hs * quad}
+
+
+def _sampled_dae(spec: LoopSpec) -> dict[str, ca.SX]:
+    """The plant with a held input over one segment, time scaled to tau in [0, 1]: state x,
+    parameters (u, t0, h[, w_k][, p])."""
+    xs, ua_s = ca.SX.sym("x", spec.nx), ca.SX.sym("ua", spec.m)
+    tau, t0s, hs = ca.SX.sym("tau"), ca.SX.sym("t0"), ca.SX.sym("h")
+    ex_s = _extra_syms(spec, ca.SX)
+    xdot, quad = _plant_dae(spec, xs, ua_s, t0s + hs * tau, ex_s)
+    return {"x": xs, "p": ca.vertcat(ua_s, t0s, hs, *_dae_params(ex_s)), "t": tau,
+            "ode": hs * xdot, "quad": hs * quad}
+
+
+def mode_rate(spec: LoopSpec, states: Sequence[np.ndarray],
+              params: np.ndarray | None = None) -> float:
+    """The fastest mode of what is integrated over one period: the largest ``|lambda| * period``
+    over the eigenvalues of the Jacobian of the (time-scaled) right-hand side, at each of the
+    loop ``states`` (the plant state first, a continuous controller's state after it), with
+    the held input and the noise at zero, at t = 0 and the parameters ``params``."""
+    dae = _continuous_dae(spec) if spec.continuous else _sampled_dae(spec)
+    J = ca.Function("ode_jacobian", [dae["x"], dae["p"], dae["t"]],
+                    [ca.jacobian(dae["ode"], dae["x"])])
+    npx = dae["p"].numel()
+    p = np.zeros(npx)  # t0 = 0, no held input, no noise
+    p[1 if spec.continuous else spec.m + 1] = spec.period  # h
+    if spec.npar and params is not None:
+        p[npx - spec.npar:] = params
+    nxs = dae["x"].numel()
+    rate = 0.0
+    for s in states:
+        Jk = np.array(J(np.asarray(s, dtype=float)[:nxs], p, 0.0))
+        if not np.all(np.isfinite(Jk)):
+            continue
+        rate = max(rate, float(np.max(np.abs(np.linalg.eigvals(Jk)), initial=0.0)))
+    return rate
+
+
+def _continuous_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, dict[str, ca.MX], ca.MX,
+                                              Sequence[ca.MX]]:
+    """A continuous controller integrated together with the plant over one output period."""
+    ctrl = spec.controller
+    out_c = ctrl.output  # type: ignore[attr-defined]  # a continuous Controller
+    nx, l = spec.nx, ctrl.eso.l
+    seg = segment(_continuous_dae(spec), spec.method, spec.cvodes, spec.substeps)
     ns = nx + l
     S, tk = ca.MX.sym("s", ns), ca.MX.sym("t_k")
     ex = _extra_syms(spec, ca.MX)
@@ -347,13 +331,7 @@ def _sampled_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, dict[str, ca.MX], ca.MX
     step, _, _ = ctrl.sampled_parts("simulate")
     estimate = ctrl.estimate
     nx, m, ns_c = spec.nx, spec.m, ctrl.state_size
-    xs, ua_s = ca.SX.sym("x", nx), ca.SX.sym("ua", m)
-    tau, t0s, hs = ca.SX.sym("tau"), ca.SX.sym("t0"), ca.SX.sym("h")
-    ex_s = _extra_syms(spec, ca.SX)
-    xdot, quad = _plant_dae(spec, xs, ua_s, t0s + hs * tau, ex_s)
-    dae = {"x": xs, "p": ca.vertcat(ua_s, t0s, hs, *_dae_params(ex_s)), "t": tau,
-           "ode": hs * xdot, "quad": hs * quad}
-    seg = segment(dae, spec.method, spec.cvodes, spec.substeps)
+    seg = segment(_sampled_dae(spec), spec.method, spec.cvodes, spec.substeps)
     D, frac = spec.delay_split
     period = spec.period
     S, tk = ca.MX.sym("s", nx + ns_c + (D + 1) * m), ca.MX.sym("t_k")
@@ -388,7 +366,8 @@ def _sampled_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, dict[str, ca.MX], ca.MX
 
 def build_loop(spec: LoopSpec, compiler: str | None) -> tuple[Loop, str | None]:
     """One sampling step of the closed loop as a CasADi Function (JIT-compiled with
-    ``compiler`` when given: RK4 only). Returns the loop and why compilation failed (None)."""
+    ``compiler`` when given, through the caches of :mod:`dobsym._jitcache`: RK4 only).
+    Returns the loop and why compilation failed (None)."""
     S, tk, ex, s_next, (samp, qk) = (_continuous_step(spec) if spec.continuous
                                      else _sampled_step(spec))
     ins, names = [S, tk, *ex.values()], ["s", "t_k", *ex]
@@ -397,13 +376,17 @@ def build_loop(spec: LoopSpec, compiler: str | None) -> tuple[Loop, str | None]:
     sample_f = ca.Function("closed_loop_sample", ins, [samp], names, ["sample"])
     if spec.method == "rk":  # all explicit: one SX Function per step (no virtual-machine calls)
         step_f = step_f.expand()
-    t_compile, why = 0.0, None
+    t_compile, why, origin = 0.0, None, ""
     loops: dict[int, ca.Function] = {}
-    if compiler is not None:
-        step_f, loops, t_compile, why = jit(step_f, compiler)
+    if compiler is not None and spec.method != "rk":
+        why = "CVODES cannot be generated as C"
+    elif compiler is not None:
+        res = jit_cached(step_f, compiler)
+        step_f, loops, t_compile, why, origin = (res.function, res.loops, res.seconds,
+                                                 res.failure, res.origin)
     return Loop(step=step_f, sample=sample_f, size=int(S.numel()), nquad=spec.nquad,
                 compiled=compiler is not None and why is None, compile_time=t_compile,
-                loops=loops, inputs=tuple(ex)), why
+                loops=loops, inputs=tuple(ex), origin=origin), why
 
 
 def _chunk(loop: Loop, nk: int, s_k: np.ndarray, t_row: np.ndarray, nsmp: int,

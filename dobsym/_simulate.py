@@ -22,25 +22,31 @@ period). A predictor controller (Sec. 5.3-5.4) carries its own input buffer in i
 Continuous-time controllers (``Ts=None``) are integrated together with the plant on an output
 grid ``dt``.
 
-The loop itself is built and run by :mod:`dobsym._simloop`. The plant is integrated between
-samples by a CasADi integrator (CVODES, BDF with relative
-tolerance ``rtol`` and absolute tolerance ``atol``, by default 1e-8 and 1e-10; or fixed-step RK4
-with ``substeps`` steps per sampling period), and the whole loop is one compiled CasADi
-Function: the step over one sampling period (plant integration with the held input composed with
-``controller.step``) repeated by ``mapaccum`` over the horizon. A state that leaves its ``bounds``
-or becomes non-finite freezes the loop (the integrator is no longer called) and
+The loop itself is built and run by :mod:`dobsym._simloop`: the whole loop is one CasADi
+Function, the step over one sampling period (plant integration with the held input composed
+with ``controller.step``) repeated by ``mapaccum`` over the horizon. A state that leaves its
+``bounds`` or becomes non-finite freezes the loop (the integrator is no longer called) and
 :class:`SimulationDiverged` reports when and which state left which bound.
 
+How the plant is integrated between samples (:mod:`dobsym._integrator`): by default
+(``integrator="auto"``) fixed-step RK4 with substeps chosen from the plant's fastest mode and
+checked after the run by step doubling, its error estimate at most ``rtol`` (1e-8) of each
+state's range (run again with more substeps, then with CVODES, when it is not; CVODES for
+a stiff plant), JIT-compiled to C when the run is long and a compiler is found; or CVODES (BDF,
+``rtol``/``atol``); or RK4 with ``substeps`` steps per period.
+
 With RK4 the step is one expanded SX Function, which ``compile=True`` (or a compiler command)
-JIT-compiles to C with CasADi's shell compiler (``-O2``): the same operations in the same order,
-without the virtual machine's per-operation overhead. The compiled code is cached for the
-process (keyed on the serialized step and the compiler), so repeated runs of the same loop
-compile once; the temporary ``.c``/``.so`` files live in a private temporary directory that is
-removed after loading. CVODES cannot be generated as C and always runs in the virtual machine.
+JIT-compiles to C (``-O2``): the same operations in the same order, without the virtual
+machine's per-operation overhead. The compiled library is cached for the process and on disk
+(:mod:`dobsym._jitcache`: ``$DOBSYM_CACHE`` or the user cache folder, ``~/.cache/dobsym``),
+keyed on the serialized step and the compiler, so a loop compiles once per machine; nothing
+is written to the working directory. CVODES cannot be generated as C and always runs in the
+virtual machine.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -54,14 +60,14 @@ from numpy.typing import ArrayLike
 
 from . import noise as _noise
 from ._controller_base import SampledController, check_controller, limits
-from ._simloop import LoopRun, LoopSpec, build_loop, resolve_compiler, run_loop
-from ._validation import as_matrix, as_vector, check_choice, check_int, check_positive
+from ._integrator import IntegratorOptions, plan
+from ._integrator import run as _run_checked
+from ._simloop import LoopRun, LoopSpec
+from ._validation import as_matrix, as_vector, check_positive
 from .errors import ArgumentTypeError, ModelError, OptionError, SolverError
 from .plant import NonlinearPlant, as_plant, symbolic_map
 
 __all__ = ["IntegratorOptions", "SimulationDiverged", "SimulationResult", "simulate"]
-
-_INTEGRATORS = ("cvodes", "rk")
 
 
 class SimulationDiverged(SolverError):
@@ -133,10 +139,13 @@ class SimulationResult:
     state_names : tuple of str
     time_unit : str
     diagnostics : Mapping[str, object]
-        How the run was made: ``integrator`` (method and tolerance), ``compiled`` (whether the
-        step ran as JIT-compiled C), ``build_time`` (building the CasADi Functions and the
-        mapaccum loops, s), ``compile_time`` (C generation and compilation, s; 0 when cached or
-        not compiled) and ``run_time`` (the loop itself, s).
+        How the run was made: ``integrator`` (method and tolerance; for ``"auto"`` why),
+        ``substeps`` (RK4; None for CVODES), ``error_estimate`` (the ``"auto"`` step-doubling
+        estimate, relative to each state's range; None otherwise), ``compiled`` (whether the
+        step ran as JIT-compiled C), ``jit`` (``built``, ``disk cache``, ``process cache`` or
+        why not), ``build_time`` (building the CasADi Functions and the mapaccum loops, s),
+        ``compile_time`` (C generation and compilation, s; 0 when cached or not compiled) and
+        ``run_time`` (the loop itself, s; both runs when ``"auto"`` ran twice).
     """
 
     t: np.ndarray
@@ -213,50 +222,6 @@ class SimulationResult:
         if title:
             axes[0].set_title(title)
         return fig
-
-
-@dataclass(frozen=True)
-class IntegratorOptions:
-    """How :func:`simulate` integrates the plant between samples (validated on construction).
-
-    ``method``: ``"cvodes"`` (BDF with relative / absolute tolerances ``rtol`` / ``atol``) or
-    ``"rk"`` (classical RK4 with ``substeps`` fixed steps per period); ``compile``: JIT-compile
-    the RK4 loop step to C (``True``: ``$CC`` or ``gcc``; a string: the compiler command).
-    """
-
-    method: str = "cvodes"
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    substeps: int = 10
-    compile: bool | str = False
-
-    def __post_init__(self) -> None:
-        check_choice("integrator", self.method, _INTEGRATORS)
-        object.__setattr__(self, "rtol", check_positive("rtol", self.rtol, error=OptionError))
-        object.__setattr__(self, "atol", check_positive("atol", self.atol, error=OptionError))
-        object.__setattr__(self, "substeps", check_int("substeps", self.substeps, minimum=1,
-                                                       error=OptionError))
-        if self.compiler is not None and self.method != "rk":
-            raise OptionError("compile needs integrator='rk': CVODES cannot be generated as C "
-                              "(use compile=False, or integrator='rk' with enough substeps)")
-
-    @property
-    def compiler(self) -> str | None:
-        """The compiler command of ``compile`` (None: run in the virtual machine)."""
-        return resolve_compiler(self.compile)
-
-    @property
-    def cvodes(self) -> dict[str, Any]:
-        """The CVODES options (empty for RK4)."""
-        if self.method != "cvodes":
-            return {}
-        return {"abstol": self.atol, "reltol": self.rtol, "max_num_steps": 100000,
-                "disable_internal_warnings": True}
-
-    def describe(self) -> str:
-        if self.method == "cvodes":
-            return f"CVODES (BDF, rtol={self.rtol:g}, atol={self.atol:g})"
-        return f"RK4 (fixed step, {self.substeps} steps per period)"
 
 
 def _exogenous_expr(exogenous: object, t: ca.SX, nd: int) -> ca.SX:
@@ -443,11 +408,14 @@ def _setup(plant: object, controller: object, opts: IntegratorOptions,
                                        kw["process_noise"], kw["params"])
     spec = LoopSpec(plant=pl, measure=meas, output=outp, exogenous=d_f,
                     controller=ctrl, actuator=actuator, R=R_, period=period, delay=delay,
-                    bounds=(lo_b, hi_b), method="cvodes" if opts.method == "cvodes" else "rk",
-                    cvodes=opts.cvodes, substeps=opts.substeps, noise="v_k" in inputs,
+                    bounds=(lo_b, hi_b), method="rk", noise="v_k" in inputs,
                     process_noise="w_k" in inputs, quantize=steps)
+    pad = np.zeros(eso.l if ctrl.Ts is None else 0)  # a continuous controller at rest
+    spec, notes = plan(opts, spec, [np.concatenate([v, pad]) for v in (pl.x_op, x_init)],
+                       inputs.get("p"))
     return _Run(spec=spec, names=names, x0=x_init, t_grid=t_grid, gamma=gamma_,
-                time_unit=kw["time_unit"], n=eso.n, r=eso.r, q=eso.q, inputs=inputs)
+                time_unit=kw["time_unit"], n=eso.n, r=eso.r, q=eso.q, notes=notes,
+                inputs=inputs)
 
 
 def _initial_state(run: _Run, eta_hat0: ArrayLike | None, u_prev: ArrayLike | None) -> np.ndarray:
@@ -578,11 +546,11 @@ def simulate(
     gamma: float | None = None,
     R: ArrayLike | None = None,
     dt: float | None = None,
-    integrator: str = "cvodes",
+    integrator: str = "auto",
     rtol: float = 1e-8,
     atol: float = 1e-10,
-    substeps: int = 10,
-    compile: bool | str = False,
+    substeps: int | None = None,
+    compile: bool | str = "auto",
     time_unit: str = "s",
     noise: object = None,
     process_noise: object = None,
@@ -630,15 +598,40 @@ def simulate(
         ``controller.design`` (R = I when there is none).
     dt : float, optional
         Output grid of a continuous controller (default ``t_final / 1000``).
-    integrator : {"cvodes", "rk"}
-        CVODES with ``rtol``/``atol``, or fixed-step RK4 with ``substeps`` steps per period.
-    compile : bool or str
+    integrator : {"auto", "cvodes", "rk"}
+        ``"auto"`` (default): classical RK4 with ``substeps`` chosen from the fastest mode of
+        the plant (and of a continuous controller) at the operating point and x0 (the
+        smallest n >= 2 with ``(period / n) |lambda|_max <= (120 rtol)^(1/4)``, 0.033 at the
+        default rtol), checked after the run by step doubling on a sample of the periods.
+        Stated accuracy: the error estimate, every plant state's error relative to that
+        state's largest magnitude over the run, is at most ``rtol``; when it is not, the run
+        is made again with the substeps the estimate asks for, and with CVODES if that is
+        still not enough. A plant that would need more than 100 substeps (stiff) runs with
+        CVODES. Measured on MAGLEV (1 kHz sampled r = 2 DOBC, sine rail of Fig. 3.2): 2
+        substeps, error 2.5e-11 against RK4 with 64 substeps (the old default, CVODES at
+        rtol 1e-8: 7.7e-6).
+        ``"cvodes"``: CVODES (BDF) with ``rtol``/``atol``; ``"rk"``: RK4 with ``substeps``
+        steps per period (10 when None), unchecked. ``result.diagnostics`` holds the choice
+        (``integrator``, ``substeps``, ``mode_rate`` = h |lambda|_max) and the check
+        (``error_estimate``, ``check_periods``, ``check_time``).
+    rtol, atol : float
+        CVODES's relative and absolute tolerances; ``rtol`` is also the target of the
+        ``"auto"`` error estimate.
+    substeps : int, optional
+        RK4 steps per period; None: chosen (``"auto"``) or 10 (``"rk"``). Given with
+        ``"auto"``: used as is, checked, a RuntimeWarning when the estimate exceeds ``rtol``.
+    compile : "auto", bool or str
         JIT-compile the RK4 loop step to C (same trajectory, several times faster per step;
-        compiling costs about half a second once per loop and process). ``True`` uses ``$CC``
-        or ``gcc``; a string is the compiler command (``"clang"``, ``"/usr/bin/gcc-12"``).
-        Default False: the CasADi virtual machine, no compiler needed. When the compiler is
-        missing or fails, a RuntimeWarning is issued and the run continues uncompiled
-        (``result.diagnostics["compiled"]`` tells). Only with ``integrator="rk"``.
+        compiling costs about half a second once per loop and machine: the library is cached
+        on disk, in ``$DOBSYM_CACHE`` or ``~/.cache/dobsym``). ``"auto"`` (default): with
+        ``integrator="auto"``, compile when ``$CC`` or ``gcc`` is found and the run is long
+        (steps x substeps x loop-state size >= 200 000); a failed compilation runs the
+        virtual machine silently (``result.diagnostics["jit"]`` says why). With
+        ``integrator="rk"``: ``True`` uses ``$CC`` or ``gcc``, a string is the compiler
+        command (``"clang"``, ``"/usr/bin/gcc-12"``); when it is missing or fails a
+        RuntimeWarning is issued and the run continues uncompiled. ``False``: the CasADi
+        virtual machine. ``result.diagnostics["compiled"]`` tells, ``["jit"]`` how (``built``,
+        ``disk cache``, ``process cache``) or why not.
     time_unit : str
         Label of the time axis in plots.
     noise : dobsym.noise model or sequence of them, optional
@@ -676,14 +669,13 @@ def simulate(
         "actuator_max": actuator_max, "bounds": bounds, "state_names": state_names,
         "gamma": gamma, "R": R, "dt": dt, "time_unit": time_unit, "noise": noise,
         "process_noise": process_noise, "params": params})
-    loop, why = build_loop(run.spec, opts.compiler)
-    if why is not None:
-        warnings.warn(f"compile: could not JIT-compile the loop ({why}); running it "
-                      "uncompiled", RuntimeWarning, stacklevel=2)
     s0 = _initial_state(run, eta_hat0, u_prev)
-    t_built = time.perf_counter()
-    raw = run_loop(loop, s0, run.t_grid, run.inputs)
-    return _collect(run, raw, {
-        "integrator": opts.describe(), "compiled": loop.compiled,
-        "build_time": t_built - t_start - loop.compile_time,
-        "compile_time": loop.compile_time, "run_time": raw.run_time})
+    t_setup = time.perf_counter() - t_start
+    out = _run_checked(opts, run.spec, run.notes, s0, run.t_grid, run.inputs)
+    if out.compile_failure is not None:
+        warnings.warn(f"compile: could not JIT-compile the loop ({out.compile_failure}); "
+                      "running it uncompiled", RuntimeWarning, stacklevel=2)
+    if out.warning is not None:
+        warnings.warn(out.warning, RuntimeWarning, stacklevel=2)
+    out.diagnostics["build_time"] += t_setup
+    return _collect(dataclasses.replace(run, spec=out.spec), out.raw, out.diagnostics)

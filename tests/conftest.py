@@ -18,6 +18,19 @@ matplotlib.use("Agg")
 import dobsym  # noqa: E402
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _dobsym_cache(tmp_path_factory):
+    """The compiled loops of this session in a private folder (dobsym._jitcache), not in the
+    user's cache; subprocesses inherit it."""
+    old = os.environ.get("DOBSYM_CACHE")
+    os.environ["DOBSYM_CACHE"] = str(tmp_path_factory.mktemp("dobsym_cache"))
+    yield
+    if old is None:
+        os.environ.pop("DOBSYM_CACHE", None)
+    else:
+        os.environ["DOBSYM_CACHE"] = old
+
+
 @pytest.fixture(scope="session")
 def maglev_case():
     return dobsym.examples.maglev()

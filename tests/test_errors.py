@@ -234,6 +234,13 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
     "NonlinearPlant params value": (lambda e: dobsym.NonlinearPlant(
         _scalar_f(), params={"a": NAN}), "params"),
     "IntegratorOptions option": (lambda e: dobsym.IntegratorOptions(substeps=0), "substeps"),
+    "IntegratorOptions method": (lambda e: dobsym.IntegratorOptions(method="euler"),
+                                 "integrator"),
+    "IntegratorOptions compile": (lambda e: dobsym.IntegratorOptions(compile=True), "compile"),
+    "simulate substeps": (lambda e: dobsym.simulate(e["plant"], e["ctrl"], t_final=0.1,
+                                                    substeps=0), "substeps"),
+    "simulate compile auto": (lambda e: dobsym.simulate(e["plant"], e["ctrl"], t_final=0.1,
+                                                        compile="gcc"), "compile"),
     "generate_c option": (lambda e: dobsym.generate_c(e["ctrl"], e["tmp"] / "a",
                                                       precision="half"), "precision"),
     "generate_c name": (lambda e: dobsym.generate_c(e["ctrl"], e["tmp"] / "b", name="1x"),
