@@ -160,8 +160,15 @@ class CampaignResult:
                                  layout="constrained")
         for ax, nm in zip(axes.flat, names, strict=False):
             vals = self.metrics[nm][np.isfinite(self.metrics[nm])]
-            ax.hist(vals, bins=bins)
+            ax.hist(vals, bins=bins, color="tab:blue", alpha=0.8)
+            if vals.size:
+                q05, q50, q95 = np.quantile(vals, [0.05, 0.5, 0.95])
+                ax.axvline(q50, color="k", lw=1.5, label=f"median {q50:.4g}")
+                ax.axvspan(q05, q95, color="0.5", alpha=0.15, label="5-95 %")
+                ax.legend(loc="best", fontsize="small")
             ax.set_title(nm)
+            ax.set_xlabel(nm)
+            ax.set_ylabel("runs")
             ax.grid(True, alpha=0.3)
         for ax in list(axes.flat)[len(names):]:
             ax.set_visible(False)
