@@ -135,6 +135,23 @@ class DisturbedModel:
         # pickled as its constructor call (immutable slots: no state to set after creation)
         return (DisturbedModel, (self.A, self.Bu, self.Bw, self.Cy, self.Cz, self.delay))
 
+    @classmethod
+    def from_statespace(cls, sys: Any, **kw: Any) -> DisturbedModel:
+        """The model (2.7)/(2.8) of a continuous python-control ``StateSpace``.
+
+        Same as :func:`dobsym.from_statespace` (``control_inputs``, ``disturbance_inputs``,
+        ``measured_outputs``, ``performance_outputs``, ``delay``); needs ``dobsym[control]``.
+        """
+        from ._interop_model import from_statespace
+
+        return from_statespace(sys, **kw)
+
+    def to_statespace(self, **kw: Any) -> Any:
+        """This model as a python-control ``StateSpace`` (:func:`dobsym.to_statespace`)."""
+        from ._interop_model import to_statespace
+
+        return to_statespace(self, **kw)
+
     def replace(self, **changes: Any) -> DisturbedModel:
         """Return a copy with some matrices (or the delay) replaced, validated anew."""
         fields = {k: getattr(self, k) for k in ("A", "Bu", "Bw", "Cy", "Cz", "delay")}

@@ -102,6 +102,18 @@ class NonlinearPlant:
     state_names: tuple[str, ...] | None = None
     params: Mapping[str, float] | None = None
 
+    @classmethod
+    def from_nlsys(cls, sys: Any, **kw: Any) -> NonlinearPlant:
+        """A continuous python-control ``NonlinearIOSystem`` as a plant.
+
+        Same as :func:`dobsym.plant_from_nlsys` (``x_op``, ``u_op``, ``control_inputs``,
+        ``exogenous_inputs``, ``measured_outputs``, ``performance_outputs``, ``delay``): the
+        update function is traced once on CasADi symbols; needs ``dobsym[control]``.
+        """
+        from ._interop_model import plant_from_nlsys
+
+        return plant_from_nlsys(sys, **kw)
+
     def _parametric(self) -> bool:
         """Whether ``rhs`` takes the parameter vector ``p`` (its last input)."""
         return self.params is not None

@@ -443,3 +443,27 @@ def test_a_continuous_plant_with_a_discrete_controller_needs_sampling():
         control.interconnect([dobsym.to_statespace(dc_motor()),
                               dobsym.controller_iosystem(ctrl)],
                              inputs=["d[0]", "d[1]"], outputs=["z[0]"])
+
+
+def test_the_class_methods_are_the_module_functions():
+    """DisturbedModel.from_statespace / .to_statespace and NonlinearPlant.from_nlsys are the
+    interop functions (one way to do each thing: the methods delegate)."""
+    sys = random_statespace()
+    kw = {"control_inputs": "V", "disturbance_inputs": ["T_load", 2],
+          "measured_outputs": ["angle", "current"], "performance_outputs": 0}
+    assert DisturbedModel.from_statespace(sys, **kw) == dobsym.from_statespace(sys, **kw)
+    model = dc_motor()
+    a, b = model.to_statespace(), dobsym.to_statespace(model)
+    assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in "ABCD")
+    assert a.input_labels == b.input_labels and a.output_labels == b.output_labels
+    sysn = pendulum()
+    p1 = dobsym.NonlinearPlant.from_nlsys(sysn, x_op=[0.0, 0.0], u_op=[0.2],
+                                          exogenous_inputs="d", measured_outputs="pos")
+    p2 = dobsym.plant_from_nlsys(sysn, x_op=[0.0, 0.0], u_op=[0.2], exogenous_inputs="d",
+                                 measured_outputs="pos")
+    x, u, d = [0.3, -0.1], [0.5], [0.2]
+    assert np.array_equal(np.asarray(p1.rhs(x, u, d, p1.param_values)),
+                          np.asarray(p2.rhs(x, u, d, p2.param_values)))
+    with pytest.raises(dobsym.ModelError, match="control_inputs"):
+        DisturbedModel.from_statespace(sys, control_inputs=99, disturbance_inputs=1,
+                                       measured_outputs=0)
