@@ -40,7 +40,10 @@ REPRODUCERS: dict[str, str] = {
     "glucose": "dobsym.examples.glucose_study:reproduce",
     "stability": "dobsym.examples.coupled_scalar_study:reproduce",
     "predictor": "dobsym.examples.delayed_oscillator_study:reproduce",
+    "robustness": "dobsym.examples.robustness_study:reproduce",
 }
+#: studies with a reduced default size and a full one (``dobsym reproduce NAME --full``)
+_FULL_SIZE = ("robustness",)
 
 # thesis Sec. 3.5.2
 _MAGLEV_THESIS = {
@@ -168,7 +171,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             continue
         sub = out / name
         sub.mkdir(parents=True, exist_ok=True)
-        table = fn(sub, progress=_Progress(name))
+        extra = {"full": True} if args.full and name in _FULL_SIZE else {}
+        table = fn(sub, progress=_Progress(name), **extra)
         print(f"\n== {name} -> {sub}\n{table}")
     return 0
 
@@ -342,6 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rep = sub.add_parser("reproduce", help="reproduce a thesis study (figures and tables)")
     rep.add_argument("study", choices=[*REPRODUCERS, "all"])
     rep.add_argument("--out", default="dobsym-results", help="output folder (default: %(default)s)")
+    rep.add_argument("--full", action="store_true", help="the full size of the studies that "
+                     f"have a reduced default ({', '.join(_FULL_SIZE)})")
     des = _design_parser(sub)
     args = parser.parse_args(argv)
     if args.command == "demo":
