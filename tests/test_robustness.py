@@ -247,3 +247,17 @@ def test_readme_claim_tradeoff_settings_exist_and_reproduce(study):
         again = rg.tradeoff_point(patients, kalman_scale=row["kalman_scale"], r=row["r"],
                                   gamma=row["gamma"])
         assert json.loads(json.dumps(again)) == row, i
+
+
+def test_cli_passes_full_only_with_the_flag(tmp_path, monkeypatch):
+    calls = []
+
+    def fake(out_dir, *, progress=None, full=False):
+        calls.append(full)
+        return "table"
+
+    monkeypatch.setattr(rs, "reproduce", fake)
+    assert cli.main(["reproduce", "robustness", "--out", str(tmp_path)]) == 0
+    assert cli.main(["reproduce", "robustness", "--full", "--out", str(tmp_path)]) == 0
+    assert calls == [False, True]
+    assert cli.REPRODUCERS["robustness"] == "dobsym.examples.robustness_study:reproduce"
