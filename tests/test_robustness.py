@@ -206,6 +206,16 @@ def test_readme_claim_noise_degrades_r2_more_than_r0(study):
     assert lmi2["pct_below_70_median"] > 90 and lmi2["total_insulin_U_median"] > 1000
     kal2 = _row(rows, observer="kalman", controller="dobc_r2", noise=True)
     assert kal2["n_below_54"] < n and kal2["min_glucose_median"] > 50
+    # the fasting night (0-8 h, no meal): noise-free every law stays at 100 mg/dl; with noise
+    # the LMI ESO's r = 2 falls below 54 before breakfast, r = 0 stays within 1 mg/dl
+    for obs in ("lmi", "kalman"):
+        for law in ("dobc_r0", "dobc_r2"):
+            clean = _row(rows, observer=obs, controller=law, noise=False)
+            assert clean["min_glucose_fasting_p05"] == pytest.approx(100.0, abs=1e-6)
+        r0 = _row(rows, observer=obs, controller="dobc_r0", noise=True)
+        assert r0["min_glucose_fasting_p05"] > 99.0
+    assert lmi2["min_glucose_fasting_p95"] < 54.0
+    assert 54.0 < kal2["min_glucose_fasting_median"] < 95.0
 
 
 @pytest.mark.slow

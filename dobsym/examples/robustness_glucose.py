@@ -100,6 +100,8 @@ METRIC_MEANINGS: Mapping[str, str] = {
     "pct_above_250": "% of the samples above 250 mg/dl (time > 250)",
     "peak_glucose": "maximum plasma glucose over the day (mg/dl)",
     "min_glucose": "minimum plasma glucose over the day (mg/dl)",
+    "min_glucose_fasting": "minimum plasma glucose before the first meal (0-8 h, the fasting "
+                           "night: any fall there comes from the noise, mg/dl)",
     "total_insulin_U": "int u_I dt over the day of the applied insulin, basal included (U)",
 }
 
@@ -157,6 +159,7 @@ def day_metrics(result: SimulationResult) -> dict[str, float]:
         "pct_above_250": float(100.0 * np.mean(G > 250)),
         "peak_glucose": base["peak_glucose"],
         "min_glucose": base["min_glucose"],
+        "min_glucose_fasting": float(G[result.t < gs.GLUCOSE_MEALS[0][0]].min()),
         "total_insulin_U": base["total_insulin_U"],
     }
 
@@ -266,7 +269,8 @@ def population_summary(n: int, *, seed: int = POPULATION_SEED,
                        observers: Sequence[str] = OBSERVERS,
                        laws: Sequence[str] = ("rejection", "dobc_r0", "dobc_r2"),
                        traces: Sequence[tuple[str, str]] = (("lmi", "dobc_r0"),
-                                                            ("lmi", "dobc_r2"))
+                                                            ("lmi", "dobc_r2"),
+                                                            ("kalman", "dobc_r2"))
                        ) -> tuple[list[dict[str, Any]], dict[tuple[str, str, bool], Any]]:
     """The population study: every observer x law, noise-free and with CGM noise.
 

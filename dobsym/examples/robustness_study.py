@@ -133,7 +133,9 @@ def markdown(tables: Mapping[str, Any]) -> dict[str, str]:
              ("pct_70_180_median", "70-180 [%]"), ("pct_below_70_median", "<70 [%]"),
              ("pct_below_54_median", "<54 [%]"), ("pct_above_250_median", ">250 [%]"),
              ("peak_glucose_median", "peak"), ("min_glucose_median", "min"),
-             ("min_glucose_p05", "min 5 %"), ("total_insulin_U_median", "insulin [U]"),
+             ("min_glucose_p05", "min 5 %"),
+             ("min_glucose_fasting_median", "fasting min"),
+             ("total_insulin_U_median", "insulin [U]"),
              ("n_below_54", "patients < 54")]
     tr = tables["tradeoff"]
     tcols = [("kalman_scale", "Q_w scale"), ("r", "r"), ("gamma", "gamma"),
@@ -174,6 +176,38 @@ def markdown(tables: Mapping[str, Any]) -> dict[str, str]:
     }
 
 
+def _fan_figure(traces: Mapping[tuple[str, str, bool], Any], out: Path) -> None:
+    """Percentile bands of the population's glucose: one column per (ESO, law), noise-free on
+    top, with CGM noise below."""
+    from matplotlib.figure import Figure
+
+    cases = sorted({(obs, law) for obs, law, _ in traces})
+    fig = Figure(figsize=(3.6 * max(len(cases), 1), 7), layout="constrained")
+    axes = fig.subplots(2, max(len(cases), 1), sharex=True, sharey=True, squeeze=False)
+    for j, (obs, law) in enumerate(cases):
+        for i, noisy in enumerate((False, True)):
+            t, G = traces[(obs, law, noisy)]
+            ax = axes[i, j]
+            if t is None:
+                continue
+            lo, q1, med, q3, hi = np.percentile(G, [5, 25, 50, 75, 95], axis=0)
+            ax.fill_between(t, lo, hi, alpha=0.2, color="tab:blue", label="5-95 %")
+            ax.fill_between(t, q1, q3, alpha=0.4, color="tab:blue", label="25-75 %")
+            ax.plot(t, med, color="k", lw=1, label="median")
+            for level in (54, 70, 180):
+                ax.axhline(level, color="gray", ls="--", lw=0.7)
+            ax.set_title(f"{obs} ESO, {_LABELS[law]}, "
+                         f"{'CGM noise' if noisy else 'noise-free'}", fontsize="small")
+            ax.grid(True, alpha=0.3)
+        axes[1, j].set_xlabel("time [h]")
+    for i in range(2):
+        axes[i, 0].set_ylabel("plasma glucose [mg/dl]")
+    axes[0, 0].legend(fontsize="x-small")
+    fig.suptitle(f"Virtual population ({len(next(iter(traces.values()))[1])} patients): "
+                 "percentiles of plasma glucose")
+    fig.savefig(out / "fig_robustness_glucose_fan.png", dpi=100)
+
+
 def _figures(tables: Mapping[str, Any], out: Path) -> None:
     from matplotlib.figure import Figure
 
@@ -191,25 +225,7 @@ def _figures(tables: Mapping[str, Any], out: Path) -> None:
         ax.grid(True, alpha=0.3)
     fig.savefig(out / "fig_robustness_maglev.png", dpi=100)
 
-    fig = Figure(figsize=(11, 4.5), layout="constrained")
-    traces = tables["_traces"]
-    axes = fig.subplots(1, max(len(traces), 1), sharey=True, squeeze=False)[0]
-    for ax, ((obs, law, noisy), (t, G)) in zip(axes, sorted(traces.items()), strict=False):
-        if t is None:
-            continue
-        lo, q1, med, q3, hi = np.percentile(G, [5, 25, 50, 75, 95], axis=0)
-        ax.fill_between(t, lo, hi, alpha=0.2, color="tab:blue", label="5-95 %")
-        ax.fill_between(t, q1, q3, alpha=0.4, color="tab:blue", label="25-75 %")
-        ax.plot(t, med, color="k", lw=1, label="median")
-        for level in (54, 70, 180):
-            ax.axhline(level, color="gray", ls="--", lw=0.7)
-        ax.set_title(f"{obs} ESO, {_LABELS[law]},\n{'CGM noise' if noisy else 'noise-free'}",
-                     fontsize="small")
-        ax.set_xlabel("time [h]")
-        ax.grid(True, alpha=0.3)
-    axes[0].set_ylabel("plasma glucose [mg/dl]")
-    axes[0].legend(fontsize="x-small")
-    fig.savefig(out / "fig_robustness_glucose_fan.png", dpi=100)
+    _fan_figure(tables["_traces"], out)
 
     fig = Figure(figsize=(10, 4.5), layout="constrained")
     axes = fig.subplots(1, 3)
