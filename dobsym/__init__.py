@@ -15,10 +15,12 @@ from ._controller import (
     controller,
     predictor_controller,
 )
+from ._controller_io import OperatingPoint, RestState
 from ._dobc import DOBC, dobc, rejection_gain
 from ._interop_controller import controller_iosystem, controller_statespace
 from ._interop_model import from_statespace, plant_from_nlsys, to_statespace
 from ._reference_filter import ReferenceFilter, reference_filter
+from ._runtime import ControllerRuntime
 from ._simulate import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
 from ._version import __version__ as __version__
 from .campaigns import CampaignResult, campaign
@@ -170,6 +172,9 @@ __all__ = [
     "max_coupling",
     "stability_certificate",
     "ReferenceFilter",
+    "ControllerRuntime",
+    "OperatingPoint",
+    "RestState",
     "reference_filter",
     "controller_iosystem",
     "controller_statespace",

@@ -38,8 +38,18 @@ from ._controller_base import (
     gamma_k,
     limits,
 )
+from ._controller_io import (
+    OperatingPoint,
+    ReferenceInput,
+    check_rate_limit,
+    limit_rate,
+    operating_point,
+    reference_input,
+)
 from ._dobc import DOBC
 from ._linalg import expm
+from ._predictor_step import _check_same_model, _predictor_functions
+from ._reference_filter import ReferenceFilter
 from ._validation import (
     as_array,
     as_matrix,
@@ -102,6 +112,9 @@ class Controller(SampledController):
     rhs: ca.Function
     output: ca.Function
     delay_samples: int = 0  # no input buffer: this controller compensates no delay
+    rate_limit: np.ndarray | None = None
+    reference: ReferenceInput | None = None
+    operating_point: OperatingPoint | None = None
 
     def initial_state(
         self,
@@ -109,11 +122,15 @@ class Controller(SampledController):
         *,
         u_prev: ArrayLike | None = None,
         y0: ArrayLike | None = None,
+        ref0: ArrayLike | None = None,
     ) -> np.ndarray:
         """Carried state ``eta`` such that ``step`` forms the estimate ``eta_hat0`` at k = 0.
 
         ``u_prev`` is the input applied before t = 0 (zero by default) and ``y0`` the first
-        sample (needed by the FOH realisation; zero by default).
+        sample (needed by the FOH realisation; zero by default), all in model coordinates.
+        With a reference filter (``reference=`` a :class:`~dobsym.ReferenceFilter`) the
+        filter state follows, at rest on the constant reference ``ref0`` (n_rho; zero by
+        default).
         """
         l, m, p = self.eso.l, self.eso.m, self.eso.p
         e0 = np.zeros(l) if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l)
@@ -122,7 +139,15 @@ class Controller(SampledController):
         u0 = np.zeros(m) if u_prev is None else as_vector("u_prev", u_prev, size=m)
         yv = np.zeros(p) if y0 is None else as_vector("y0", y0, size=p)
         d = self.discrete
-        return e0 - d.Gamma_u @ u0 - d.Gamma_2 @ yv
+        eta = e0 - d.Gamma_u @ u0 - d.Gamma_2 @ yv
+        ref = self.reference
+        if ref is None:
+            if ref0 is not None:
+                raise ModelError("ref0 needs a controller with a reference input")
+            return eta
+        rho = np.zeros(ref.channels) if ref0 is None else as_vector("ref0", ref0,
+                                                                     size=ref.channels)
+        return np.concatenate([eta, ref.rest_state(rho)])
 
     def describe(self) -> Description:
         """The step in words, for the generated C's header and README."""
@@ -153,8 +178,13 @@ class Controller(SampledController):
 
     def with_gain(self, K: ArrayLike) -> Controller:
         """The same controller (observer, sampling, limits) with the feedback gain ``K``."""
+        op = self.operating_point  # a bare K has no Kr: the reference input is dropped
         return controller(K, self.eso, self.gain(), Ts=self.Ts, method=self.method,
-                          u_min=self.u_min, u_max=self.u_max, certify=False)
+                          u_min=self.u_min, u_max=self.u_max, certify=False,
+                          rate_limit=self.rate_limit,
+                          x_op=None if op is None else op.x_op,
+                          u_op=None if op is None else op.u_op,
+                          y_op=None if op is None else op.y_op)
 
     def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
                        eps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -175,6 +205,12 @@ def controller(
     u_min: ArrayLike | None = None,
     u_max: ArrayLike | None = None,
     certify: bool = True,
+    reference: str | ReferenceFilter | None = None,
+    rate_limit: ArrayLike | None = None,
+    x_op: ArrayLike | None = None,
+    u_op: ArrayLike | None = None,
+    y_op: ArrayLike | None = None,
+    ref_op: ArrayLike | None = None,
 ) -> Controller:
     """Combine the ESO (3.17a) with gain ``L`` and the DOBC law (3.17b) into one controller.
 
@@ -203,6 +239,21 @@ def controller(
         input held, observer, law; limits inactive): :class:`~dobsym.DesignError` naming the
         spectral radius and the slowest mode when it is >= 1. ``False`` is the experts'
         opt-out (the radius stays available as ``spectral_radius``).
+    reference : {"derivatives"} or ReferenceFilter, optional
+        A reference input for a tracking design (``dobc(..., reference=)``, its ``Kr``):
+        ``step`` becomes ``(eta, y, u_prev, ref) -> (eta_next, u)`` with ``ref`` the stacked
+        ``[rho; ...; rho^(r)]`` ("derivatives") or the sample rho_k, filtered by the given
+        :func:`~dobsym.reference_filter` (order r, the controller's Ts) whose state ``eta``
+        then carries (:mod:`dobsym._controller_io`). None: no reference (rho = 0).
+    rate_limit : float or array_like (m,), optional
+        Largest rate of change of each input, in units of u per time unit of the model
+        (e.g. V/s): |u_k - u_{k-1}| <= rate_limit Ts, applied inside ``step`` before the
+        magnitude limits (which always hold). Sampled controllers only.
+    x_op, u_op, y_op, ref_op : array_like, optional
+        The operating point (absolute units) of the design model: ``boundary_step()``, the
+        generated C and ``runtime()`` take absolute y, u_prev and ref and return absolute u
+        (``step`` keeps model coordinates). Defaults: zero, ``y_op = Cy x_op``, ``ref_op``
+        with ``Sr ref_op = Cz x_op`` (least squares).
 
     Raises
     ------
@@ -230,6 +281,10 @@ def controller(
     L_ = _check_gain(eso, L)
     T, meth = _sampling(dob.Ts if dob is not None else None, L, Ts, method)
     lo, hi = limits(u_min, u_max, m)
+    ref = reference_input(dob, reference, eso.r, T)
+    rate = check_rate_limit(rate_limit, m, T)
+    op = operating_point(eso.model, ref, None if dob is None else dob.Sr, x_op, u_op, y_op,
+                         ref_op)
     eta = ca.SX.sym("eta", l)
     output = ca.Function("dobc_output", [eta], [clamp(ca.mtimes(ca.DM(K), eta), lo, hi)],
                          ["eta_hat"], ["u"])
@@ -239,11 +294,17 @@ def controller(
         obs = disc.step_function()
         y = ca.SX.sym("y", p)
         u_prev = ca.SX.sym("u_prev", m)
-        eta_next, eta_hat = obs(eta, y, u_prev)
+        eta_s = ca.SX.sym("eta", l + (0 if ref is None else ref.state_size))
+        eta_next, eta_hat = obs(eta_s[:l], y, u_prev)
         u_raw = ca.mtimes(ca.DM(K), eta_hat)
-        args, names = [eta, y, u_prev], ["eta", "y", "u_prev"]
-        step = ca.Function("dobc_step", args, [eta_next, clamp(u_raw, lo, hi)], names,
-                           ["eta_next", "u"])
+        args, names = [eta_s, y, u_prev], ["eta", "y", "u_prev"]
+        if ref is not None:  # the feedforward sum Kr[i] rho^(i); the filter state after eta
+            r_in, zf = ca.SX.sym("ref", ref.size), eta_s[l:]
+            u_raw = u_raw + ca.mtimes(ca.DM(ref.Kr), ref.stacked(zf, r_in))
+            eta_next = ca.vertcat(eta_next, ref.filter_next(zf, r_in))
+            args, names = [*args, r_in], [*names, "ref"]
+        u_k = clamp(limit_rate(u_raw, u_prev, rate, T), lo, hi)
+        step = ca.Function("dobc_step", args, [eta_next, u_k], names, ["eta_next", "u"])
         estimate = ca.Function("dobc_estimate", args, [eta_hat], names, ["eta_hat"])
         law = ca.Function("dobc_law", args, [u_raw], names, ["u_raw"])
     for a in (K, L_):
@@ -251,7 +312,7 @@ def controller(
     ctrl = Controller(
         design=dob, eso=eso, L=L_, K=K, Ts=T, method=meth, u_min=lo, u_max=hi,
         discrete=disc, step=step, estimate=estimate, law=law, rhs=eso.rhs_function(L_),
-        output=output,
+        output=output, rate_limit=rate, reference=ref, operating_point=op,
     )
     if T is not None and certify:
         ctrl.certify()
@@ -600,47 +661,6 @@ def predictor_controller(
     if certify:
         ctrl.certify()
     return ctrl
-
-
-def _check_same_model(predictor: DOBP, eso: ESO) -> None:
-    pm, em = predictor.model, eso.model
-    if (predictor.r != eso.r or pm.n != em.n or pm.q != em.q or pm.m != em.m
-            or not all(np.array_equal(getattr(pm, a), getattr(em, a))
-                       for a in ("A", "Bu", "Bw"))):
-        raise ModelError(
-            f"the DOBP (r = {predictor.r}, n = {pm.n}, q = {pm.q}) does not match the ESO "
-            f"(r = {eso.r}, n = {em.n}, q = {em.q}): build both from the same model and r"
-        )
-
-
-def _predictor_functions(predictor: DOBP, eso: ESO, disc: DiscreteObserver, K: np.ndarray,
-                         T: float, N: int, d: int, lo: np.ndarray | None,
-                         hi: np.ndarray | None) -> dict[str, ca.Function]:
-    """The SX Functions step, estimate, predict and law of the ESO + DOBP controller."""
-    l, m, p, n = eso.l, eso.m, eso.p, eso.n
-    obs = disc.step_function()
-    pred = predictor.function(T)
-    eta = ca.SX.sym("eta", l + d * m)
-    y = ca.SX.sym("y", p)
-    u_prev = ca.SX.sym("u_prev", m)
-    window = ca.horzcat(ca.reshape(eta[l:], m, d), u_prev)  # column j: u_{k-1-d+j}
-    zeta_next, eta_hat = obs(eta[:l], y, window[:, 0])
-    x_pred = pred(eta_hat, window[:, 1 : N + 1].T)
-    if K.shape[1] == n:
-        z = x_pred
-    else:
-        ahead = expm(eso.A[n:, n:] * predictor.horizon, what="e^{Upsilon Dt} of the predictor")
-        z = ca.vertcat(x_pred, ca.mtimes(ca.DM(ahead), eta_hat[n:]))
-    u_raw = ca.mtimes(ca.DM(K), z)
-    eta_next = ca.vertcat(zeta_next, ca.vec(window[:, 1:]))
-    args, names = [eta, y, u_prev], ["eta", "y", "u_prev"]
-    return {
-        "step": ca.Function("dobp_step", args, [eta_next, clamp(u_raw, lo, hi)], names,
-                            ["eta_next", "u"]),
-        "estimate": ca.Function("dobp_estimate", args, [eta_hat], names, ["eta_hat"]),
-        "predict": ca.Function("dobp_prediction", args, [x_pred], names, ["x_pred"]),
-        "law": ca.Function("dobp_law", args, [u_raw], names, ["u_raw"]),
-    }
 
 
 def _fmt(a: np.ndarray) -> str:

@@ -13,17 +13,27 @@ from __future__ import annotations
 import copyreg
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._controller_io import (
+    OperatingPoint,
+    ReferenceInput,
+    RestState,
+    boundary_function,
+    rest_state,
+)
 from ._linalg import zoh
 from ._validation import as_array, as_vector, check_all_finite, check_instance, samples_of
 from .errors import DesignError, ModelError
 from .model import DisturbedModel
 from .observer import ESO, DiscreteObserver, ObserverGain
+
+if TYPE_CHECKING:
+    from ._runtime import ControllerRuntime
 
 __all__ = ["Description", "SampledController", "SampledLoop", "check_controller", "clamp",
            "limits"]
@@ -161,6 +171,9 @@ class SampledController:
     estimate: ca.Function | None
     law: ca.Function | None
     delay_samples: int
+    rate_limit: np.ndarray | None = None
+    reference: ReferenceInput | None = None
+    operating_point: OperatingPoint | None = None
 
     @property
     def model(self) -> DisturbedModel:
@@ -168,9 +181,75 @@ class SampledController:
         return self.eso.model
 
     @property
-    def state_size(self) -> int:
-        """Size of the carried state ``eta`` of ``step`` (l + delay_samples m)."""
+    def loop_state_size(self) -> int:
+        """Size of the part of ``eta`` in the feedback loop (l + delay_samples m)."""
         return self.eso.l + self.delay_samples * self.eso.m
+
+    @property
+    def state_size(self) -> int:
+        """Size of the carried state ``eta`` of ``step``: :attr:`loop_state_size`, plus the
+        reference filter's state when the controller has one (after the loop part)."""
+        ref = self.reference
+        return self.loop_state_size + (0 if ref is None else ref.state_size)
+
+    @property
+    def reference_size(self) -> int:
+        """Width of the step's reference argument ``ref`` (0: the step has none)."""
+        ref = self.reference
+        return 0 if ref is None else ref.size
+
+    def step_sizes(self) -> tuple[int, ...]:
+        """Sizes of the step's arguments: (state_size, p, m[, reference_size])."""
+        base = (self.state_size, self.eso.p, self.eso.m)
+        return base if self.reference is None else (*base, self.reference_size)
+
+    def boundary_step(self) -> ca.Function:
+        """``step`` in absolute units at the boundary of the loop (:mod:`dobsym._controller_io`):
+        ``(eta, y, u_prev[, ref]) -> (eta_next, u)`` with y, u_prev, ref and u absolute
+        (``step`` itself when the operating point is zero). The generated C is this Function.
+        """
+        step = self.sampled_parts("boundary_step")[0]
+        cached = self.__dict__.get("_boundary_step")
+        if cached is None:
+            cached = boundary_function(step, self.operating_point)
+            self.__dict__["_boundary_step"] = cached
+        return cached
+
+    def runtime(self) -> ControllerRuntime:
+        """A stateful runtime object mirroring the generated C API, in absolute units:
+        ``.step(y, ref=None) -> u``, ``.set_applied_input(u)``, ``.reset(at_rest=...)``
+        (:class:`dobsym.ControllerRuntime`)."""
+        from ._runtime import ControllerRuntime
+
+        return ControllerRuntime(self)
+
+    def rest_state(self, y: ArrayLike, u: ArrayLike, *,
+                   ref: ArrayLike | None = None) -> RestState:
+        """The controller state at rest at a measured steady state, absolute units: the plant
+        rests with measurement ``y`` under the input ``u`` (and some constant disturbance).
+
+        The ESO estimate is the least-squares ``[x; w; 0; ...]`` with ``A x + Bu u + Bw w = 0``
+        and ``Cy x = y`` (design model, deviations from the operating point; ModelError when
+        (y, u) is no steady state of it); the reference at rest is ``ref`` or, by default, the
+        tracked output at rest (``Sr rho = Cz x``, least squares). ``eta`` and ``u_prev`` are
+        what ``<name>_init`` and :meth:`ControllerRuntime.reset` take; stepping with
+        ``ref`` held then leaves u at ``u`` on the design model (a bumpless start).
+        """
+        return rest_state(self, y, u, ref)
+
+    def to_statespace(self, *, continuous: bool = False, name: str | None = None) -> Any:
+        """The controller's linear realisation as a python-control ``StateSpace``: see
+        :func:`dobsym.controller_statespace` (``continuous``, ``name`` as there)."""
+        from ._interop_controller import controller_statespace
+
+        return controller_statespace(self, continuous=continuous, name=name)
+
+    def to_iosystem(self, *, name: str | None = None) -> Any:
+        """The controller, limits included, as a python-control ``NonlinearIOSystem``: see
+        :func:`dobsym.controller_iosystem` (``name`` as there)."""
+        from ._interop_controller import controller_iosystem
+
+        return controller_iosystem(self, name=name)
 
     def initial_state(self, eta_hat0: ArrayLike | None = None, *, u_prev: ArrayLike | None = None,
                       y0: ArrayLike | None = None) -> np.ndarray:  # pragma: no cover - abstract
@@ -219,12 +298,12 @@ class SampledController:
         exact linear maps of ``eta_next`` (from ``step``) and of the unclamped law."""
         step, _, _ = self.sampled_parts(what)
         law = self.law
-        sizes = (self.state_size, self.eso.p, self.eso.m)
+        sizes = self.step_sizes()
         maps = {"eta_next": _linear_map(step, sizes)}
         if law is not None:
             maps["u_raw"] = _linear_map(law, sizes)
         for out, blocks in maps.items():
-            for arg, J in zip(("eta", "y", "u_prev"), blocks, strict=True):
+            for arg, J in zip(("eta", "y", "u_prev", "ref"), blocks, strict=False):
                 if not np.all(np.isfinite(J)):
                     raise DesignError(f"{what}: the controller step has non-finite constants "
                                       f"(d {out} / d {arg} has NaN or Inf entries); the design "
@@ -232,7 +311,8 @@ class SampledController:
 
     def __getstate__(self) -> dict[str, Any]:
         # pickle (Dask process workers): the fields, without the cached sampled loop
-        return {k: v for k, v in self.__dict__.items() if k != "_sampled_loop"}
+        return {k: v for k, v in self.__dict__.items()
+                if k not in ("_sampled_loop", "_boundary_step")}
 
     def sampled_loop(self) -> SampledLoop:
         """The sampled loop of the design model with this controller's step (limits inactive),
@@ -291,17 +371,20 @@ class SampledController:
         ``y_k = Cy x_k``, w = 0; the controller is linearized exactly (it is linear before the
         clamp): ``eta_next`` from ``step``, ``u_k`` from ``law``. Its spectral radius
         certifies the loop of the ESO, the law and (for a predictor) the DOBP with the design
-        model.
+        model. A reference input is a feedforward: its filter state and ``ref`` drive the loop
+        without being fed back, so they are left out (the certificate of a tracking
+        controller is that of the same controller without the reference).
         """
         step, _, Ts = self.sampled_parts("sampled_loop")
         law = self.law
         if law is None:  # pragma: no cover - every sampled controller has a law
             raise ModelError("sampled_loop needs the controller's law")
         model = self.model
-        n, m, p, ns = model.n, model.m, model.p, self.state_size
+        n, ns = model.n, self.loop_state_size
         self.check_finite("sampled_loop")
-        Fe, Fy, Fu = _linear_map(step, (ns, p, m))  # eta_next
-        Ge, Gy, Gu = _linear_map(law, (ns, p, m))  # u before the clamp
+        Fe, Fy, Fu = (J[:ns] for J in _linear_map(step, self.step_sizes())[:3])  # eta_next
+        Ge, Gy, Gu = _linear_map(law, self.step_sizes())[:3]  # u before the clamp
+        Fe, Ge = Fe[:, :ns], Ge[:, :ns]
         Ad, inputs = self._held_plant(Ts)
         with np.errstate(over="ignore", invalid="ignore"):  # checked finite below
             M = self._loop_matrix(n, ns, (Ad, inputs, model.Cy), (Fe, Fy, Fu), (Ge, Gy, Gu))

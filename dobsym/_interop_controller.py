@@ -38,8 +38,10 @@ def _labels(ctrl: SampledController, *, sampled: bool) -> dict[str, list[str]]:
     states = [f"eta[{i}]" for i in range(ctrl.state_size if sampled else ctrl.eso.l)]
     if sampled:
         states += [f"u_prev[{i}]" for i in range(m)]
-    return {"inputs": [f"y[{i}]" for i in range(p)], "outputs": [f"u[{i}]" for i in range(m)],
-            "states": states}
+    inputs = [f"y[{i}]" for i in range(p)]
+    if sampled:  # a reference input follows y ("y [and reference] in")
+        inputs += [f"ref[{i}]" for i in range(ctrl.reference_size)]
+    return {"inputs": inputs, "outputs": [f"u[{i}]" for i in range(m)], "states": states}
 
 
 def _jacobians(f: ca.Function, sizes: tuple[int, ...], out: int) -> list[np.ndarray]:
@@ -96,7 +98,9 @@ def controller_statespace(ctrl: SampledController, *, continuous: bool = False,
     Returns
     -------
     control.StateSpace
-        Inputs ``y[i]``, outputs ``u[i]``, states ``eta[i]`` (and ``u_prev[i]``).
+        Inputs ``y[i]`` (then ``ref[i]`` for a controller with a reference input: the
+        feedforward's columns of B and D), outputs ``u[i]``, states ``eta[i]`` (and
+        ``u_prev[i]``).
 
     Raises
     ------
@@ -131,10 +135,12 @@ def controller_statespace(ctrl: SampledController, *, continuous: bool = False,
     law = ctrl.law
     if law is None:  # pragma: no cover - every sampled controller has a law
         raise ModelError("controller_statespace needs the controller's law")
-    sizes = (ctrl.state_size, ctrl.eso.p, ctrl.eso.m)
-    Fe, Fy, Fu = _jacobians(step, sizes, 0)
-    Ge, Gy, Gu = _jacobians(law, sizes, 0)
+    sizes = ctrl.step_sizes()
+    Fe, Fy, Fu, *Fr = _jacobians(step, sizes, 0)
+    Ge, Gy, Gu, *Gr = _jacobians(law, sizes, 0)
     A = np.block([[Fe, Fu], [Ge, Gu]])
+    if Fr:  # the reference input: B and D gain its columns
+        Fy, Gy = np.hstack([Fy, Fr[0]]), np.hstack([Gy, Gr[0]])
     return ct.ss(A, np.vstack([Fy, Gy]), np.hstack([Ge, Gu]), Gy, dt=Ts,
                  **_labels(ctrl, sampled=True), **kw)
 
@@ -165,7 +171,8 @@ def controller_iosystem(ctrl: SampledController, *, name: str | None = None) -> 
     Returns
     -------
     control.NonlinearIOSystem
-        Inputs ``y[i]``, outputs ``u[i]``, states ``eta[i]`` (and ``u_prev[i]``). The output
+        Inputs ``y[i]`` (then ``ref[i]`` with a reference input), outputs ``u[i]``, states
+        ``eta[i]`` (and ``u_prev[i]``). The output
         depends on the input y_k (the estimate uses the current sample): interconnect it with
         a plant without feedthrough from u to y.
 
@@ -203,14 +210,19 @@ def controller_iosystem(ctrl: SampledController, *, name: str | None = None) -> 
 
         return ct.nlsys(flow, law, dt=0, **_labels(ctrl, sampled=False), **kw)
     step, Ts = _sampled(ctrl, "controller_iosystem", False)
-    ns = ctrl.state_size
+    ns, p = ctrl.state_size, ctrl.eso.p
+    split = ctrl.reference_size > 0
+
+    def args(x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+        v = np.asarray(v, dtype=float).reshape(-1)
+        return (x[:ns], v[:p], x[ns:], v[p:]) if split else (x[:ns], v, x[ns:])
 
     def update(t: float, x: np.ndarray, y: np.ndarray, params: Any) -> np.ndarray:
-        eta_next, u = step(x[:ns], y, x[ns:])
+        eta_next, u = step(*args(x, y))
         return np.concatenate([np.array(eta_next, dtype=float).reshape(-1),
                                np.array(u, dtype=float).reshape(-1)])
 
     def output(t: float, x: np.ndarray, y: np.ndarray, params: Any) -> np.ndarray:
-        return np.array(step(x[:ns], y, x[ns:])[1], dtype=float).reshape(-1)
+        return np.array(step(*args(x, y))[1], dtype=float).reshape(-1)
 
     return ct.nlsys(update, output, dt=Ts, **_labels(ctrl, sampled=True), **kw)

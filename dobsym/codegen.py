@@ -78,8 +78,8 @@ _C_LIBRARY_NAMES = frozenset(
 )
 #: What the wrapper defines after ``<name>_`` and after ``<NAME>_`` (checked against CasADi's).
 _WRAPPER_SYMBOLS = ("init", "step", "set_applied_input", "state", "real", "all_within",
-                    "check_input")
-_WRAPPER_MACROS = ("H", "NX", "NY", "NU", "TS", "OK", "ERR_ARG", "ERR_NONFINITE_Y",
+                    "check_input", "u_op")
+_WRAPPER_MACROS = ("H", "NX", "NY", "NU", "NR", "TS", "OK", "ERR_ARG", "ERR_NONFINITE_Y",
                    "ERR_NONFINITE_RESULT", "ERR_RANGE", "INPUT_MAX", "STATE_MAX", "SZ_ARG",
                    "SZ_RES", "SZ_IW", "SZ_W")
 _TEMPLATES = ("wrapper.h.in", "wrapper.c.in", "main.c.in", "Makefile.in", "README.md.in")
@@ -100,6 +100,9 @@ class CPackage:
         The files written, wrapper first.
     function : str
         Name of the CasADi Function the C was generated from (``controller.step.name()``).
+    nr : int
+        Width of the step's reference argument ``ref`` (``<NAME>_NR``; 0: no reference, the
+        step is ``<name>_step(s, y, u)``, else ``<name>_step(s, y, ref, u)``).
     nx, ny, nu : int
         Sizes of the carried state eta (``controller.state_size``: l, or l + d m with the input
         buffer of a :class:`~dobsym.PredictorController`), of y (p) and of u (m).
@@ -125,6 +128,7 @@ class CPackage:
     n_instructions: int
     input_max: float = math.inf
     state_max: float = math.inf
+    nr: int = 0
 
 
 # --------------------------------------------------------------------------- generation
@@ -322,13 +326,75 @@ def _values(ctrl: SampledController, step: ca.Function, name: str, precision: st
         "SZ_W": str(max(1, int(step.sz_w()))),
         "INPUT_MAX": repr(limits[0]),
         "STATE_MAX": f"{limits[1]:.2g}",
-        "EXAMPLE_Y": " ".join(["0"] * ctrl.eso.p),
-        "EXAMPLE_Y_MORE": " ".join(["0"] * (ctrl.eso.p + 1)),
+        "EXAMPLE_Y": " ".join(["0"] * (ctrl.eso.p + ctrl.reference_size)),
+        "EXAMPLE_Y_MORE": " ".join(["0"] * (ctrl.eso.p + ctrl.reference_size + 1)),
         "LOOP": _loop_text(ctrl),
         "U_MIN": _fmt_limits(ctrl.u_min),
         "U_MAX": _fmt_limits(ctrl.u_max),
         "PRECISION_NOTE": prec_note,
         **_docs(ctrl),
+        **_boundary_values(ctrl, name),
+    }
+
+
+def _vec(v: np.ndarray) -> str:
+    return ", ".join(repr(float(x)) for x in v)
+
+
+def ref_values(name: str, nr: int) -> dict[str, str]:
+    """The placeholders of the reference argument (``nr`` entries, 0: none), shared by the
+    package templates and the harness of :func:`dobsym.run_c`."""
+    up, real = name.upper(), f"{name}_real"
+    return {
+        "NAME": name,
+        "UPPER": up,
+        "NR": str(nr),
+        "STEP_PARAMS": (f"const {real} *y, {real} *u" if nr == 0 else
+                        f"const {real} *y, const {real} *ref, {real} *u"),
+        "STEP_CALL": "y, u" if nr == 0 else "y, ref, u",
+        "MAIN_CALL": "y, u" if nr == 0 else f"y, y + {up}_NY, u",
+        "REF_NULL": "" if nr == 0 else " || ref == NULL",
+        "REF_CHECK": "" if nr == 0 else (
+            f"  if (rc == {up}_OK) rc = {name}_check_input(ref, {up}_NR);\n"),
+        "REF_ARG": "" if nr == 0 else "  arg[3] = ref;\n",
+        "REF_DECL": "" if nr == 0 else f"    {real} ref[{up}_NR];\n",
+        "REF_READ": "" if nr == 0 else (
+            f"    for (i = 0; i < {up}_NR; ++i) ref[i] = ({real})buf[{up}_NY + i];\n"),
+    }
+
+
+def _boundary_values(ctrl: SampledController, name: str) -> dict[str, str]:
+    """The placeholders of the reference argument, the rate limits and the operating point."""
+    nr, m = ctrl.reference_size, ctrl.eso.m
+    op = ctrl.operating_point
+    absolute = op is not None and not op.is_zero
+    u_op = np.zeros(m) if op is None else op.u_op
+    ref = ctrl.reference
+    if ref is None:
+        ref_doc = "none: the step takes no reference"
+    elif ref.kind == "samples":
+        ref_doc = (f"ref_k ({nr} numbers), filtered inside the step (reference filter of order "
+                   f"{ref.order}, bandwidth {ref.filter.bandwidth:g}; its state is in eta)"
+                   if ref.filter is not None else "")
+    else:
+        ref_doc = (f"[rho; rho'; ...; rho^({ref.order})] ({nr} numbers, derivative-major), "
+                   "given by the caller")
+    rate = ("none" if ctrl.rate_limit is None else
+            "[" + ", ".join(f"{v:.17g}" for v in ctrl.rate_limit) + "] per time unit "
+            "(|u_k - u_(k-1)| <= rate Ts, before the magnitude limits)")
+    units = ("absolute units: y, ref, u and u_prev include the operating point (the step "
+             "subtracts y_op, ref_op and u_op and adds u_op to u)" if absolute else
+             "deviations from the operating point of the design model")
+    return {
+        **ref_values(name, nr),
+        "NLINE": str(ctrl.eso.p + nr),
+        "U_OP": _vec(u_op),
+        "UNITS": units,
+        "REF_DOC": ref_doc,
+        "RATE": rate,
+        "OP_DOC": ("none (zero)" if not absolute else
+                   f"y_op = [{_vec(op.y_op)}], u_op = [{_vec(op.u_op)}]"  # type: ignore[union-attr]
+                   + (f", ref_op = [{_vec(op.ref_op)}]" if nr else "")),  # type: ignore[union-attr]
     }
 
 
@@ -375,7 +441,8 @@ def generate_c(
     CPackage
     """
     ctrl = check_controller(controller, "generate_c")
-    step, _, _ = ctrl.sampled_parts("generate_c")
+    ctrl.sampled_parts("generate_c")
+    step = ctrl.boundary_step()  # absolute units at the boundary when an operating point is set
     ctrl.check_finite("generate_c")  # no package whose every step fails (issue 12)
     name = _check_name(name)
     check_choice("precision", precision, ("double", "float"))
@@ -408,4 +475,5 @@ def generate_c(
         name=name, out_dir=out, precision=precision, files=tuple(files), function=step.name(),
         nx=ctrl.state_size, ny=ctrl.eso.p, nu=ctrl.eso.m, work_reals=int(step.sz_w()),
         n_instructions=int(step.n_instructions()), input_max=limits[0], state_max=limits[1],
+        nr=ctrl.reference_size,
     )

@@ -25,7 +25,15 @@ from numpy.typing import ArrayLike
 from ._controller_base import SampledController, check_controller
 from ._linalg import zoh
 from ._validation import as_vector, check_choice, check_instance, check_int
-from .codegen import STRICT_CFLAGS, CPackage, Precision, _fill, _template, generate_c
+from .codegen import (
+    STRICT_CFLAGS,
+    CPackage,
+    Precision,
+    _fill,
+    _template,
+    generate_c,
+    ref_values,
+)
 from .errors import CBuildError, DesignError, ModelError
 
 __all__ = ["CRun", "CVerification", "ClosedLoopTrace", "DOUBLE_RTOL", "record_trace",
@@ -55,6 +63,7 @@ class ClosedLoopTrace:
     u: np.ndarray  # (N, m)
     eta_next: np.ndarray  # (N, state_size)
     saturated: np.ndarray  # (N,) bool
+    ref: np.ndarray | None = None  # (N, reference_size): the step's reference argument
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,6 +126,7 @@ def record_trace(
     x0: ArrayLike | None = None,
     noise: float = 0.0,
     seed: int = 0,
+    reference: Callable[[float], object] | ArrayLike | None = None,
 ) -> ClosedLoopTrace:
     """Run the sampled controller in closed loop with its linear design model (2.8) / (5.1).
 
@@ -125,7 +135,9 @@ def record_trace(
     [t_k, t_{k+1}) (zero before t = 0); ``y_k = Cy x_k`` (plus white noise of standard
     deviation ``noise``); the controller ``step`` closes the loop, fed the input it applied.
     The default disturbance is a smooth step at 10 % of the horizon plus a sinusoid of three
-    periods per horizon in every channel.
+    periods per horizon in every channel. A controller with a reference input is given
+    ``reference`` (model coordinates: a function of t, or samples (steps, reference_size));
+    by default a unit step at 30 % of the horizon in every entry of rho.
     """
     ctrl = check_controller(controller, "record_trace")
     N = check_int("steps", steps)
@@ -147,13 +159,15 @@ def record_trace(
     }
     eta = np.zeros(ns)
     u_prev = np.zeros(m)
+    refs = _reference_samples(ctrl, reference, N, Ts)
     for k in range(N):
         t = k * Ts
         w = as_vector("disturbance(t)", np.atleast_1d(np.asarray(wfun(t), dtype=float)),
                       size=q)
         y = model.Cy @ x + (noise * rng.standard_normal(p) if noise else 0.0)
-        eta_next, u = (np.asarray(v, dtype=float).reshape(-1) for v in step(eta, y, u_prev))
-        u_raw = np.asarray(law(eta, y, u_prev), dtype=float).reshape(-1)
+        args = (eta, y, u_prev) if refs is None else (eta, y, u_prev, refs[k])
+        eta_next, u = (np.asarray(v, dtype=float).reshape(-1) for v in step(*args))
+        u_raw = np.asarray(law(*args), dtype=float).reshape(-1)
         for key, val in (("t", t), ("x", x), ("w", w), ("y", y), ("u_prev", u_prev),
                          ("eta", eta), ("u", u), ("eta_next", eta_next)):
             out[key].append(val)
@@ -167,7 +181,32 @@ def record_trace(
     return ClosedLoopTrace(
         t=arrays["t"], x=arrays["x"], w=arrays["w"], y=arrays["y"], u_prev=arrays["u_prev"],
         eta=arrays["eta"], u=arrays["u"], eta_next=arrays["eta_next"], saturated=arrays["sat"],
+        ref=refs,
     )
+
+
+def _reference_samples(ctrl: SampledController, reference: object, N: int,
+                       Ts: float) -> np.ndarray | None:
+    """(N, reference_size) reference arguments of the trace (None without a reference)."""
+    nr = ctrl.reference_size
+    if nr == 0:
+        if reference is not None:
+            raise ModelError("reference needs a controller with a reference input")
+        return None
+    if reference is None:
+        R = np.zeros((N, nr))
+        R[int(0.3 * N):, : ctrl.reference.channels] = 1.0  # type: ignore[union-attr]
+    elif callable(reference):
+        R = np.array([as_vector("reference(t)", np.atleast_1d(np.asarray(
+            reference(k * Ts), dtype=float)), size=nr) for k in range(N)])
+    else:
+        arr = np.asarray(reference, dtype=float)
+        if arr.size != N * nr or not np.all(np.isfinite(arr)):
+            raise ModelError(f"reference must be a function of t or finite samples of shape "
+                             f"({N}, {nr}); got shape {arr.shape}")
+        R = arr.reshape(N, nr)
+    R.flags.writeable = False
+    return R
 
 
 # --------------------------------------------------------------------------- round-off bound
@@ -232,6 +271,7 @@ def run_c(
     cc: str = "gcc",
     make: str = "make",
     wrapper: tuple[str, ...] = (),
+    ref: ArrayLike | None = None,
 ) -> CRun:
     """Run the compiled C step on the samples ``y`` (N, p) through the C harness.
 
@@ -241,7 +281,8 @@ def run_c(
     output. ``eta0`` and ``u_prev0`` set the initial state (zeros by default). Non-finite or
     out-of-range entries of ``y`` are passed through (they exercise the error path).
     ``wrapper`` prefixes the command (e.g. ``("valgrind", "--error-exitcode=99")``). The
-    harness is (re)built with ``cflags``.
+    harness is (re)built with ``cflags``. A package with a reference input (``package.nr``)
+    needs ``ref`` (N, nr), passed to the step with each sample.
     """
     Y = np.atleast_2d(np.asarray(y, dtype=float))
     if Y.shape[1] != package.ny:
@@ -253,15 +294,23 @@ def run_c(
         "u_prev0", u_prev0, size=package.nu)
     mode = "own"
     lines = Y
+    if package.nr:
+        if ref is None:
+            raise ModelError(f"ref must be given: the package has a reference input of "
+                             f"{package.nr}")
+        Rf = np.asarray(ref, dtype=float).reshape(N, package.nr)
+        lines = np.hstack([Y, Rf])
+    elif ref is not None:
+        raise ModelError("ref must be None: the package has no reference input")
     if u_applied is not None:
         U = np.atleast_2d(np.asarray(u_applied, dtype=float))
         if U.shape != (N, package.nu):
             raise ModelError(f"u_applied must have shape {(N, package.nu)}; got {U.shape}")
-        lines = np.hstack([Y, U])
+        lines = np.hstack([lines, U])
         mode = "replay"
     harness = package.out_dir / "harness.c"
-    harness.write_text(_fill(_template("harness.c.in"), {
-        "NAME": package.name, "UPPER": package.name.upper()}), encoding="utf-8")
+    harness.write_text(_fill(_template("harness.c.in"), ref_values(package.name, package.nr)),
+                       encoding="utf-8")
     _make(package, "harness", cflags=cflags, cc=cc, make=make)
     exe = package.out_dir / f"{package.name}_harness"
     text = _fmt_rows(np.concatenate([e0, u0])[None, :]) + _fmt_rows(lines)
@@ -275,6 +324,17 @@ def run_c(
     out = out.reshape(N, 2 + package.nu + package.nx)
     return CRun(rc=out[:, 0].astype(int), u=out[:, 2 : 2 + package.nu],
                 eta=out[:, 2 + package.nu :], rc_applied=out[:, 1].astype(int))
+
+
+def _absolute(ctrl: SampledController, tr: ClosedLoopTrace) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """The trace's y, applied inputs and references in the units of the C boundary (absolute
+    with an operating point, :meth:`SampledController.boundary_step`), and u_op."""
+    op = ctrl.operating_point
+    if op is None or op.is_zero:
+        return tr.y, tr.u_prev, tr.ref, np.zeros(tr.u.shape[1])
+    ref = None if tr.ref is None else tr.ref + op.ref_op
+    return tr.y + op.y_op, tr.u_prev + op.u_op, ref, op.u_op
 
 
 def _rel(diff: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -329,21 +389,29 @@ def verify_c(
     if shutil.which(cc) is None:
         raise CBuildError(f"the C compiler {cc!r} was not found on PATH")
     pkg = generate_c(ctrl, out_dir, name=name, precision=precision, input_max=input_max)
-    peak = float(max(np.abs(tr.y).max(), np.abs(tr.u_prev).max()))
+    y_abs, u_abs, ref_abs, u_op = _absolute(ctrl, tr)
+    peak = float(max(np.abs(y_abs).max(), np.abs(u_abs).max(),
+                     0.0 if ref_abs is None else np.abs(ref_abs).max()))
     if input_max is None and pkg.input_max < peak:
         pkg = generate_c(ctrl, out_dir, name=name, precision=precision,
                          input_max=min(peak, pkg.state_max))
     log = _make(pkg, "all", cflags=cflags, cc=cc, make=make)
-    run = run_c(pkg, tr.y, u_applied=tr.u_prev, eta0=tr.eta[0], u_prev0=tr.u_prev[0],
-                cflags=cflags, cc=cc, make=make)
+    run = run_c(pkg, y_abs, u_applied=u_abs, eta0=tr.eta[0], u_prev0=u_abs[0],
+                cflags=cflags, cc=cc, make=make, ref=ref_abs)
     if np.any(run.rc != 0):
         k = int(np.flatnonzero(run.rc != 0)[0])
         raise CBuildError(f"the C step returned error {run.rc[k]} at sample {k} of a finite "
                           "trace", status=int(run.rc[k]))
-    du = np.abs(run.u - tr.u)
+    du = np.abs(run.u - u_op - tr.u)
     de = np.abs(run.eta - tr.eta_next)
     rel = np.concatenate([_rel(du, tr.u), _rel(de, tr.eta_next)])
-    bu, be = roundoff_bound(ctrl, tr, precision)
+    if ctrl.reference is None:
+        bu, be = roundoff_bound(ctrl, tr, precision)
+    else:  # the round-off bound does not cover the reference feedforward (not derived)
+        if precision != "double":
+            raise ModelError("verify_c: the float round-off bound is not derived for a "
+                             "controller with a reference input; verify in double")
+        bu, be = np.full(tr.u.shape[1], np.nan), np.full(tr.eta.shape[1], np.nan)
     brel = np.concatenate([_rel(np.broadcast_to(bu, tr.u.shape), tr.u),
                            _rel(np.broadcast_to(be, tr.eta_next.shape), tr.eta_next)])
     max_rel = float(rel.max())

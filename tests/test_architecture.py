@@ -30,6 +30,7 @@ LAYERS: dict[str, int] = {
     # 3: controller
     "_controller_base": 3, "_controller": 3,
     "_interop_controller": 3,  # a controller as a python-control system
+    "_controller_io": 3, "_runtime": 3, "_predictor_step": 3,  # reference, limits, runtime
     # 4: engine: simulation, C generation and verification
     "_simloop": 4, "_simulate": 4, "codegen": 4, "verify": 4,
     "_integrator": 4, "_jitcache": 4,

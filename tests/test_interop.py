@@ -467,3 +467,35 @@ def test_the_class_methods_are_the_module_functions():
     with pytest.raises(dobsym.ModelError, match="control_inputs"):
         DisturbedModel.from_statespace(sys, control_inputs=99, disturbance_inputs=1,
                                        measured_outputs=0)
+
+
+def test_controller_methods_delegate_to_the_interop_functions():
+    ctrl = dc_motor_controller(limit=2.0)
+    a, b = ctrl.to_statespace(name="K"), dobsym.controller_statespace(ctrl, name="K")
+    assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in "ABCD")
+    assert a.dt == b.dt and a.input_labels == b.input_labels and a.name == b.name
+    s1, s2 = ctrl.to_iosystem(), dobsym.controller_iosystem(ctrl)
+    x, y = np.r_[0.1 * np.ones(ctrl.state_size), 0.5], [0.2, -0.1]
+    assert np.array_equal(s1.output(0.0, x, y), s2.output(0.0, x, y))
+
+
+def test_statespace_takes_the_reference_after_y():
+    """A tracking controller (reference filter) as a StateSpace with inputs [y; ref]: its
+    response to samples of y and of the reference is the controller step's, run by hand."""
+    model = dc_motor()
+    design = dobsym.dobc(model, 1e-3, 1.0, r=1, Ts=TS, reference=True)
+    eso = ESO(model, 1)
+    gain = eso.place(np.linspace(-40.0, -80.0, 7), Ts=TS)
+    ctrl = dobsym.controller(design, eso, gain, reference=dobsym.reference_filter(1, 20.0, TS))
+    K = ctrl.to_statespace()
+    assert K.input_labels == ["y[0]", "y[1]", "ref[0]"]
+    rng = np.random.default_rng(1)
+    N = 200
+    y, ref = rng.normal(size=(N, 2)), np.cumsum(rng.normal(size=N)) * 0.01
+    resp = control.forced_response(K, T=np.arange(N) * TS, U=np.vstack([y.T, ref[None, :]]))
+    eta, u_prev, us = np.zeros(ctrl.state_size), np.zeros(1), []
+    for k in range(N):
+        e, u = ctrl.step(eta, y[k], u_prev, ref[k])
+        eta, u_prev = np.array(e).reshape(-1), np.array(u).reshape(-1)
+        us.append(u_prev[0])
+    assert np.allclose(np.asarray(resp.outputs).reshape(-1), us, rtol=1e-9, atol=1e-9)
