@@ -22,6 +22,8 @@ from ._interop_model import from_statespace, plant_from_nlsys, to_statespace
 from ._reference_filter import ReferenceFilter, reference_filter
 from ._runtime import ControllerRuntime
 from ._simulate import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
+from ._tuning import TuningObjective, TuningProblem, TuningResult, tune, tuning_problem
+from ._tuning_space import DesignSpace, design_space
 from ._version import __version__ as __version__
 from .campaigns import CampaignResult, campaign
 from .codegen import CPackage, generate_c
@@ -157,6 +159,13 @@ __all__ = [
     "SimulationResult",
     "CampaignResult",
     "campaign",
+    "DesignSpace",
+    "TuningObjective",
+    "TuningProblem",
+    "TuningResult",
+    "design_space",
+    "tune",
+    "tuning_problem",
     "simulate",
     "ClosedLoop",
     "CoupledLoop",

@@ -263,6 +263,25 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
     "controller_statespace option": (lambda e: dobsym.controller_statespace(
         e["ctrl"], continuous=True), "continuous"),
     "controller_iosystem kind": (lambda e: dobsym.controller_iosystem("ctrl"), "controller"),
+    "design_space observer": (lambda e: dobsym.design_space(
+        e["model"], r=0, Ts=0.01, gamma=1.0, observer={"Q_w": [[1.0]]}), "observer"),
+    "design_space tune": (lambda e: dobsym.design_space(
+        e["model"], r=0, Ts=0.01, gamma=1.0, observer=e["L"].L, tune=("R",)), "tune"),
+    "design_space nan": (lambda e: dobsym.design_space(
+        e["model"], r=0, Ts=0.01, gamma=NAN, observer=e["L"].L), "gamma"),
+    "tuning_problem kind": (lambda e: dobsym.tuning_problem(
+        "space", e["plant"], [{}], dobsym.TuningObjective.cost(1.0), t_final=0.1), "space"),
+    "tuning_problem scenarios": (lambda e: dobsym.tuning_problem(
+        dobsym.design_space(e["model"], r=0, Ts=0.01, gamma=1.0, observer=e["L"].L),
+        e["plant"], {"x0": 1.0}, dobsym.TuningObjective.cost(1.0), t_final=0.1), "scenarios"),
+    "tune solver": (lambda e: dobsym.tune(
+        dobsym.design_space(e["model"], r=0, Ts=0.01, gamma=1.0, observer=e["L"].L),
+        e["plant"], [{}], dobsym.TuningObjective.cost(1.0), t_final=0.1, solver="adam"),
+        "solver"),
+    "tune max_radius": (lambda e: dobsym.tune(
+        dobsym.design_space(e["model"], r=0, Ts=0.01, gamma=1.0, observer=e["L"].L),
+        e["plant"], [{}], dobsym.TuningObjective.cost(1.0), t_final=0.1, max_radius=2.0),
+        "max_radius"),
 }
 
 
