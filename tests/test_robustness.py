@@ -186,6 +186,12 @@ def test_readme_claim_maglev_r2_lowest_cost_no_levitation_lost(study):
             clean = _row(rows, scenario=scen, condition="parameters", controller="dobc_r2")
             assert noisy["cost_median"] == pytest.approx(clean["cost_median"], rel=0.02)
     assert all(r["n_lost"] == 0 and r["n_failed"] == 0 for r in rows)
+    # the README's numbers (condition "parameters")
+    for scen, law, cost in (("slope", "dobc_r2", 9.3), ("slope", "dobc_r0", 39),
+                            ("slope", "rejection", 33), ("sine", "dobc_r2", 34),
+                            ("sine", "dobc_r0", 665), ("sine", "rejection", 734)):
+        got = _row(rows, scenario=scen, condition="parameters", controller=law)["cost_median"]
+        assert got == pytest.approx(cost, rel=0.02), (scen, law)
 
 
 @pytest.mark.slow
@@ -204,8 +210,14 @@ def test_readme_claim_noise_degrades_r2_more_than_r0(study):
     lmi2 = _row(rows, observer="lmi", controller="dobc_r2", noise=True)
     assert lmi2["n_below_54"] == n  # every patient
     assert lmi2["pct_below_70_median"] > 90 and lmi2["total_insulin_U_median"] > 1000
+    lmi2_clean = _row(rows, observer="lmi", controller="dobc_r2", noise=False)
+    assert lmi2_clean["pct_below_70_median"] == pytest.approx(9, abs=0.5)  # README: 9 % -> 97 %
+    assert lmi2["pct_below_70_median"] == pytest.approx(97, abs=0.5)
+    assert lmi2["total_insulin_U_median"] == pytest.approx(2477, abs=1)
+    assert lmi2["min_glucose_fasting_median"] == pytest.approx(1.6, abs=0.05)
     kal2 = _row(rows, observer="kalman", controller="dobc_r2", noise=True)
-    assert kal2["n_below_54"] < n and kal2["min_glucose_median"] > 50
+    assert kal2["n_below_54"] == 8 < n and kal2["min_glucose_median"] > 50
+    assert kal2["min_glucose_fasting_median"] == pytest.approx(69, abs=0.5)
     # the fasting night (0-8 h, no meal): noise-free every law stays at 100 mg/dl; with noise
     # the LMI ESO's r = 2 falls below 54 before breakfast, r = 0 stays within 1 mg/dl
     for obs in ("lmi", "kalman"):
@@ -224,10 +236,14 @@ def test_readme_claim_noise_free_r2_lower_peak_yet_hypoglycaemia(study):
     for obs in ("lmi", "kalman"):
         r2 = _row(rows, observer=obs, controller="dobc_r2", noise=False)
         r0 = _row(rows, observer=obs, controller="dobc_r0", noise=False)
+        rej = _row(rows, observer=obs, controller="rejection", noise=False)
         assert r2["peak_glucose_median"] < r0["peak_glucose_median"] - 90
         assert r2["n_below_54"] >= 3 and r0["n_below_54"] == 0
+        if obs == "lmi":  # the README's numbers
+            assert r2["n_below_54"] == 5 and rej["n_below_54"] == 11
+            assert r2["peak_glucose_median"] == pytest.approx(229, abs=0.5)
+            assert r0["peak_glucose_median"] == pytest.approx(357, abs=0.5)
         assert r0["min_glucose_p05"] > 95
-        rej = _row(rows, observer=obs, controller="rejection", noise=False)
         assert rej["n_below_54"] > r2["n_below_54"]
 
 
@@ -238,13 +254,16 @@ def test_readme_claim_tradeoff_settings_exist_and_reproduce(study):
     assert len(rows) == len(rg.TRADEOFF_SCALES) * len(rg.TRADEOFF_RS) * len(rg.TRADEOFF_GAMMAS)
     base = tr["baseline"]
     assert (base["r"], base["gamma"], base["kalman_scale"]) == (0, 1e-4, 1.0)
-    assert tr["meeting"]
+    # the README states the counts and values found at the default size (fixed seeds)
+    assert len(tr["meeting"]) == 7
     for i in tr["meeting"]:
         assert rows[i]["n_below_54"] == 0
         assert rows[i]["peak_glucose_median"] < base["peak_glucose_median"] - rg.PEAK_MARGIN
     best = min(tr["meeting"], key=lambda i: rows[i]["peak_glucose_median"])
     assert (rows[best]["kalman_scale"], rows[best]["r"], rows[best]["gamma"]) == (100.0, 1,
                                                                                    1e-4)
+    assert rows[best]["peak_glucose_median"] == pytest.approx(294, abs=0.5)
+    assert base["peak_glucose_median"] == pytest.approx(357, abs=0.5)
     # a lower gamma with r = 0 also meets it
     assert any((rows[i]["r"], rows[i]["gamma"]) == (0, 1e-5) for i in tr["meeting"])
     # r = 2 with gamma = 1e-5: all patients but at most one below 54 at every Q_w scale
