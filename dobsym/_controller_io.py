@@ -39,7 +39,8 @@ from .errors import ModelError, OptionError
 from .model import DisturbedModel
 
 __all__ = ["OperatingPoint", "ReferenceInput", "RestState", "boundary_function",
-           "check_rate_limit", "limit_rate", "operating_point", "reference_input", "rest_state"]
+           "check_rate_limit", "initial_reference", "limit_rate", "operating_point",
+           "reference_input", "reference_samples", "rest_state"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +99,8 @@ def reference_input(design: object, reference: object, r: int, Ts: float | None
     feedforward of a tracking design is then unused, rho = 0)."""
     if reference is None:
         return None
+    if Ts is None:
+        raise ModelError("reference needs a sampled controller (Ts=...)")
     Kr = getattr(design, "Kr", ())
     Sr = getattr(design, "Sr", None)
     if not Kr or Sr is None:
@@ -258,3 +261,39 @@ def rest_state(ctrl: object, y: ArrayLike, u: ArrayLike, ref: ArrayLike | None) 
         raise ModelError("ref needs a controller with a reference input")
     eta = ctrl.initial_state(eta_hat, u_prev=u_dev, y0=y_dev, **kw)  # type: ignore[attr-defined]
     return RestState(eta=eta, u_prev=u_dev + op.u_op, ref=ref_abs, residual=res)
+
+
+def reference_samples(ctrl: object, reference: object, t: np.ndarray) -> np.ndarray | None:
+    """The step's reference argument at the instants ``t`` (len(t), reference_size), model
+    coordinates, from ``reference``: a function of t, a constant vector or samples (one row per
+    instant); zeros when omitted; None for a controller without a reference input."""
+    nr: int = ctrl.reference_size  # type: ignore[attr-defined]
+    if nr == 0:
+        if reference is not None:
+            raise ModelError("reference needs a controller with a reference input "
+                             "(controller(..., reference=...))")
+        return None
+    if reference is None:
+        return np.zeros((t.size, nr))
+    if callable(reference):
+        return np.array([as_vector("reference(t)", np.atleast_1d(np.asarray(
+            reference(float(tk)), dtype=float)), size=nr) for tk in t])
+    arr = as_array("reference", reference)
+    if arr.size == nr and arr.ndim <= 1:
+        arr = np.tile(arr.reshape(-1), (t.size, 1))
+    elif arr.ndim == 1 and nr == 1:
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2 or arr.shape[1] != nr or arr.shape[0] < t.size \
+            or not np.all(np.isfinite(arr)):
+        raise ModelError(f"reference must be a function of t, {nr} numbers or finite samples "
+                         f"of shape ({t.size}, {nr}); got shape {arr.shape}")
+    return np.ascontiguousarray(arr[: t.size], dtype=float)
+
+
+def initial_reference(ctrl: object, rows: np.ndarray | None) -> dict[str, np.ndarray]:
+    """``initial_state`` keywords that start a reference filter at rest on the first
+    reference sample (none for other controllers)."""
+    ref: ReferenceInput | None = getattr(ctrl, "reference", None)
+    if ref is None or ref.filter is None or rows is None:
+        return {}
+    return {"ref0": rows[0, : ref.channels]}

@@ -69,6 +69,7 @@ class LoopSpec:
     noise: bool = False  # a per-step input v_k (measurement noise)
     process_noise: bool = False  # a per-step input w_k (added to d)
     quantize: np.ndarray | None = None  # per measured output: step (0: not quantized)
+    reference: bool = False  # a per-step input ref_k (the controller's reference argument)
 
     @property
     def npar(self) -> int:
@@ -81,6 +82,8 @@ class LoopSpec:
             out.append(("v_k", self.controller.eso.p))
         if self.process_noise:
             out.append(("w_k", self.nd))
+        if self.reference:
+            out.append(("ref_k", self.controller.reference_size))
         if self.npar:
             out.append(("p", self.npar))
         return out
@@ -339,13 +342,14 @@ def _sampled_step(spec: LoopSpec) -> tuple[ca.MX, ca.MX, dict[str, ca.MX], ca.MX
     X, E = S[:nx], S[nx:nx + ns_c]
     B = ca.reshape(S[nx + ns_c:], m, D + 1)  # column j: u_{k-D-1+j}
     y_k = _measured(spec, X, ex)
-    eta_next, u_k = step(E, y_k, B[:, D])
-    eta_hat_k = estimate(E, y_k, B[:, D])  # type: ignore[misc]  # set with step
+    ref_k = [ex["ref_k"]] if "ref_k" in ex else []  # the reference argument of the step
+    eta_next, u_k = step(E, y_k, B[:, D], *ref_k)
+    eta_hat_k = estimate(E, y_k, B[:, D], *ref_k)  # type: ignore[misc]  # set with step
     u_main = B[:, 1] if D >= 1 else u_k
     segs = [(B[:, 0], frac), (u_main, period - frac)] if frac > 0 else [(u_main, period)]
     Xm, Tm = ca.MX.sym("xi", nx), ca.MX.sym("t0")
     Us = [ca.MX.sym(f"u{i}", m) for i in range(len(segs))]
-    exd = {k: v for k, v in _extra_syms(spec, ca.MX).items() if k != "v_k"}
+    exd = {k: v for k, v in _extra_syms(spec, ca.MX).items() if k not in ("v_k", "ref_k")}
     qi: ca.MX | float
     xi, qi, t_seg = Xm, 0, Tm
     for (_, h_seg), Ui in zip(segs, Us, strict=True):

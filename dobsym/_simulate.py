@@ -60,6 +60,7 @@ from numpy.typing import ArrayLike
 
 from . import noise as _noise
 from ._controller_base import SampledController, check_controller, limits
+from ._controller_io import initial_reference, reference_samples
 from ._integrator import IntegratorOptions, plan
 from ._integrator import run as _run_checked
 from ._simloop import LoopRun, LoopSpec
@@ -406,10 +407,13 @@ def _setup(plant: object, controller: object, opts: IntegratorOptions,
     period, t_grid = _grid(ctrl, kw["t_final"], kw["dt"], delay)
     inputs, steps = _noise.loop_inputs(pl, eso.p, t_grid.size, kw["noise"],
                                        kw["process_noise"], kw["params"])
+    ref_rows = reference_samples(ctrl, kw.get("reference"), t_grid)
+    if ref_rows is not None:
+        inputs["ref_k"] = ref_rows
     spec = LoopSpec(plant=pl, measure=meas, output=outp, exogenous=d_f,
                     controller=ctrl, actuator=actuator, R=R_, period=period, delay=delay,
                     bounds=(lo_b, hi_b), method="rk", noise="v_k" in inputs,
-                    process_noise="w_k" in inputs, quantize=steps)
+                    process_noise="w_k" in inputs, quantize=steps, reference="ref_k" in inputs)
     pad = np.zeros(eso.l if ctrl.Ts is None else 0)  # a continuous controller at rest
     spec, notes = plan(opts, spec, [np.concatenate([v, pad]) for v in (pl.x_op, x_init)],
                        inputs.get("p"))
@@ -429,7 +433,8 @@ def _initial_state(run: _Run, eta_hat0: ArrayLike | None, u_prev: ArrayLike | No
         y0 = _noise.quantize(y0 + run.inputs["v_k"][0], spec.quantize)
     elif spec.quantize is not None:
         y0 = _noise.quantize(y0, spec.quantize)
-    eta0 = ctrl.initial_state(e0, u_prev=up0, y0=y0)
+    eta0 = ctrl.initial_state(e0, u_prev=up0, y0=y0,
+                              **initial_reference(ctrl, run.inputs.get("ref_k")))
     return np.concatenate([run.x0, eta0, np.tile(up0, spec.buffer_size)])
 
 
@@ -555,6 +560,7 @@ def simulate(
     noise: object = None,
     process_noise: object = None,
     params: Mapping[str, float] | None = None,
+    reference: object = None,
 ) -> SimulationResult:
     """Simulate a nonlinear plant in closed loop with an ESO + DOBC controller (3.17).
 
@@ -646,6 +652,10 @@ def simulate(
     params : mapping, optional
         Values of the plant's parameters (``NonlinearPlant(params=...)``) for this run,
         replacing the nominal ones; the compiled loop is the same for every value.
+    reference : callable, array_like, optional
+        The reference argument of a controller with a reference input (model coordinates):
+        ``reference(t)``, a constant, or samples (one row per instant); zero when omitted. A
+        reference filter starts at rest on the first sample.
 
     Returns
     -------
@@ -668,7 +678,7 @@ def simulate(
         "output": output, "x_op": x_op, "u_op": u_op, "actuator_min": actuator_min,
         "actuator_max": actuator_max, "bounds": bounds, "state_names": state_names,
         "gamma": gamma, "R": R, "dt": dt, "time_unit": time_unit, "noise": noise,
-        "process_noise": process_noise, "params": params})
+        "process_noise": process_noise, "params": params, "reference": reference})
     s0 = _initial_state(run, eta_hat0, u_prev)
     t_setup = time.perf_counter() - t_start
     out = _run_checked(opts, run.spec, run.notes, s0, run.t_grid, run.inputs)

@@ -1,0 +1,191 @@
+"""The runtime object (issue 15, item 3): ``ctrl.runtime()`` in absolute units, mirroring the C
+API, against the generated C and the CasADi step; a bumpless start at rest at a measured steady
+state.
+
+Plants: the DC motor of codegen/dc_motor.toml (not in the thesis) with a tracking design,
+reference filter, rate and magnitude limits and an operating point; MAGLEV (Table 3.1) at its
+real operating point (x_op, u_op of the case study) with voltage limits. The references are the
+CasADi step, the compiled C and the steady state worked out by hand (tests/test_tracking_loop.py
+docstring: current 100 w_0, u = 100 w_0 - w_1).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import dobsym
+from dobsym import ESO, ModelError
+from dobsym.design_schema import load_design_file
+
+MOTOR = Path(__file__).resolve().parents[1] / "codegen" / "dc_motor.toml"
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
+                               reason="needs gcc and make")
+
+
+def motor_controller(**kw):
+    spec = load_design_file(MOTOR)
+    model, Ts, r = spec.model, spec.Ts, spec.r
+    design = dobsym.dobc(model, spec.gamma, spec.R, r=r, Ts=Ts, reference=True)
+    eso = ESO(model, r)
+    gain = eso.place(spec.observer["poles"], Ts=Ts, form="current")
+    return dobsym.controller(design, eso, gain, **kw)
+
+
+def motor_tracking():
+    # operating point: angle 1 rad (the angle is integrated: A x_op = 0 with u_op = 0)
+    return motor_controller(reference=dobsym.reference_filter(1, 20.0, 1e-3), rate_limit=40.0,
+                            u_min=-6.0, u_max=6.0, x_op=[1.0, 0.0, 0.0])
+
+
+def maglev_controller():
+    from dobsym.examples.maglev_study import controllers
+
+    case = dobsym.examples.maglev()
+    c = controllers(case)["dobc_r2"]
+    u_op = float(case.u_op[0])
+    return dobsym.controller(c.design, c.eso, c.gain(), Ts=c.Ts, u_min=-0.2 * abs(u_op),
+                             u_max=0.2 * abs(u_op), rate_limit=50.0 * abs(u_op),
+                             x_op=case.x_op, u_op=case.u_op)
+
+
+def held(model, Ts):
+    """Exact ZOH discretization of x' = A x + [Bu, Bw] [u; w] (computed here)."""
+    n, k = model.n, model.m + model.q
+    M = np.zeros((n + k, n + k))
+    M[:n, :n], M[:n, n:] = model.A, np.hstack([model.Bu, model.Bw])
+    E = scipy.linalg.expm(M * Ts)
+    return E[:n, :n], E[:n, n:]
+
+
+def closed_loop(ctrl, rt, steps, x0_dev, w, ref=None):
+    """The runtime on the design model in absolute units: y = y_op + Cy (x - x_op)."""
+    model, op = ctrl.model, ctrl.operating_point
+    Ad, Bd = held(model, ctrl.Ts)
+    x = np.array(x0_dev, dtype=float)
+    Y, U, R = [], [], []
+    for k in range(steps):
+        y = op.y_op + model.Cy @ x
+        r = None if ref is None else ref(k)
+        u = rt.step(list(y), r)
+        Y.append(y)
+        U.append(u)
+        R.append(rt.ref)
+        x = Ad @ x + Bd @ np.concatenate([np.array(u) - op.u_op, w])
+    return np.array(Y), np.array(U), np.array(R), x
+
+
+CASES = {
+    "dc_motor": (motor_tracking, [0.0, 0.0, 0.0], [0.02, 0.5],
+                 lambda k: [1.0 + 0.5 * (k >= 100)]),  # absolute: the op, then +0.5 rad
+    "maglev": (maglev_controller, [0.5, 0.0, 2e-3], [0.0, 0.05, 0.0], None),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_runtime_steps_are_the_casadi_steps(case):
+    make, x0, w, ref = CASES[case]
+    ctrl = make()
+    rt = ctrl.runtime()
+    Y, U, R, _ = closed_loop(ctrl, rt, 300, x0, w, ref)
+    f = ctrl.boundary_step()
+    op = ctrl.operating_point
+    eta, u_prev = np.zeros(ctrl.state_size), op.u_op
+    for k in range(len(Y)):
+        args = (eta, Y[k], u_prev) + ((R[k],) if ctrl.reference_size else ())
+        e, u = (np.array(v, dtype=float).reshape(-1) for v in f(*args))
+        assert np.allclose(U[k], u, rtol=1e-12, atol=1e-12 * (1 + np.abs(u).max())), k
+        eta, u_prev = e, u
+    assert np.allclose(rt.eta, eta, rtol=1e-11, atol=1e-11 * np.abs(eta).max())
+
+
+@needs_gcc
+@pytest.mark.parametrize("case", list(CASES))
+def test_runtime_and_generated_c_agree_over_1000_steps_in_absolute_units(case, tmp_path):
+    make, x0, w, ref = CASES[case]
+    ctrl = make()
+    rt = ctrl.runtime()
+    Y, U, R, _ = closed_loop(ctrl, rt, 1000, x0, w, ref)
+    op = ctrl.operating_point
+    pkg = dobsym.generate_c(ctrl, tmp_path, name="ctl")
+    # the C step feeding back its own output, started like the runtime (eta = 0, u_op)
+    run = dobsym.run_c(pkg, Y, ref=R if ctrl.reference_size else None, u_prev0=op.u_op)
+    sat = np.sum(np.isclose(np.abs(U - op.u_op), ctrl.u_max[0], rtol=0, atol=1e-12))
+    rel = np.abs(run.u - U).max() / np.abs(U).max()
+    print(f"{case}: C vs runtime over 1000 steps, max relative difference of u {rel:.3g}, "
+          f"{sat} samples at the magnitude limit, u_op = {op.u_op}")
+    assert np.all(run.rc == 0)
+    assert rel <= 1e-12
+    assert np.allclose(run.eta[-1], rt.eta, rtol=1e-10, atol=1e-10 * np.abs(rt.eta).max())
+    assert sat >= 5  # a limit was active in absolute units, in both
+    if case == "maglev":
+        assert abs(op.u_op[0]) > 1.0  # a real operating point: absolute units matter
+
+
+@needs_gcc
+def test_set_applied_input_is_the_c_replay(tmp_path):
+    ctrl = motor_tracking()
+    rt = ctrl.runtime()
+    rng = np.random.default_rng(4)
+    N = 200
+    Y = np.array([1.0, 0.0]) + 0.01 * rng.normal(size=(N, 2))
+    UA = 0.5 * rng.normal(size=(N, 1))  # what the actuator "really" applied
+    R = np.full((N, 1), 1.2)
+    U = []
+    for k in range(N):
+        rt.set_applied_input(UA[k])
+        U.append(rt.step(Y[k], R[k]))
+    pkg = dobsym.generate_c(ctrl, tmp_path, name="ctl")
+    run = dobsym.run_c(pkg, Y, u_applied=UA, ref=R)
+    assert np.allclose(run.u, U, rtol=1e-12, atol=1e-12)
+
+
+def test_start_at_rest_away_from_the_setpoint_has_no_transient():
+    """The motor rests at 0.3 rad under a constant disturbance (current 100 w_0 = 5 A, u = 4 V:
+    by hand), away from the operating point/setpoint 1 rad. Reset at rest there, stepping with
+    the reference held leaves u and x where they are; a reset at the operating point instead
+    kicks the motor. Then the setpoint is tracked without steady error."""
+    ctrl = motor_tracking()
+    model = ctrl.model
+    w = np.array([0.05, 1.0])
+    x_rest = np.array([0.3, 0.0, 5.0])  # absolute (x_op = [1, 0, 0]: deviation [-0.7, 0, 5])
+    u_rest = 4.0
+    assert np.allclose(model.A @ x_rest + model.Bu @ [u_rest] + model.Bw @ w, 0.0)  # at rest
+    y_rest = model.Cy @ x_rest
+    rt = ctrl.runtime()
+    rt.reset(at_rest=(y_rest, [u_rest]))
+    assert rt.ref == pytest.approx([0.3])  # the tracked output at rest, held
+    x0 = x_rest - ctrl.operating_point.x_op
+    Y, U, _, x = closed_loop(ctrl, rt, 2000, x0, w)
+    dev_u, dev_y = np.abs(U[:, 0] - u_rest).max(), np.abs(Y - y_rest).max()
+    print(f"at rest: max |u - u_rest| {dev_u:.3g}, max |y - y_rest| {dev_y:.3g} over 2 s")
+    assert dev_u <= 1e-9 and dev_y <= 1e-9
+    cold = ctrl.runtime()  # started at the operating point instead: a bump
+    _, U_cold, _, _ = closed_loop(ctrl, cold, 50, x0, w, lambda k: [0.3])
+    assert np.abs(U_cold[:, 0] - u_rest).max() > 0.1
+    # then to the setpoint (absolute 1 rad): no steady error
+    _, U2, _, x = closed_loop(ctrl, rt, 20000, x - 0.0, w, lambda k: [1.0])
+    assert abs(x[0] - 0.0) <= 1e-8  # deviation from x_op: at 1 rad
+    assert abs(U2[-1, 0] - u_rest) <= 1e-6
+
+
+def test_runtime_errors_keep_the_state():
+    rt = motor_tracking().runtime()
+    rt.step([1.0, 0.0], [1.0])
+    eta, up = rt.eta, rt.u_prev
+    for y, r, what in (([np.nan, 0.0], None, "y"), ([1.0], None, "y"), ("ab", None, "y"),
+                       ([1.0, 0.0], [np.inf], "ref"), ([1.0, 0.0], [1.0, 2.0], "ref")):
+        with pytest.raises(ModelError, match=what):
+            rt.step(y, r)
+        assert np.array_equal(rt.eta, eta) and np.array_equal(rt.u_prev, up)
+    with pytest.raises(ModelError, match="at_rest"):
+        rt.reset(at_rest=[1.0, 0.0])
+    with pytest.raises(ModelError, match="u"):
+        rt.set_applied_input([np.nan])
+    plain = motor_controller().runtime()
+    with pytest.raises(ModelError, match="ref must be None"):
+        plain.step([0.0, 0.0], [1.0])
