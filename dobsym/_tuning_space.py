@@ -380,7 +380,7 @@ def design_space(
     r: int,
     Ts: float,
     gamma: float,
-    observer: ObserverGain | Mapping[str, ArrayLike],
+    observer: ObserverGain | np.ndarray | Mapping[str, ArrayLike],
     R: ArrayLike | None = None,
     tune: tuple[str, ...] = _KINDS,
     form: str = "current",

@@ -41,6 +41,7 @@ REPRODUCERS: dict[str, str] = {
     "stability": "dobsym.examples.coupled_scalar_study:reproduce",
     "predictor": "dobsym.examples.delayed_oscillator_study:reproduce",
     "robustness": "dobsym.examples.robustness_study:reproduce",
+    "tuning": "dobsym.examples.tuning_study:reproduce",  # issue 16: differentiable tuning
 }
 #: studies with a reduced default size and a full one (``dobsym reproduce NAME --full``)
 _FULL_SIZE = ("robustness",)

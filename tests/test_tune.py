@@ -232,3 +232,20 @@ def test_result_reports_and_bad_inputs(case, spaces):
         dobsym.tuning_problem(sp, case, draws(1, 1), COST, t_final=0.01).value([0.0])
     with pytest.raises(dobsym.ModelError, match="observer"):
         dobsym.design_space(case.model, r=2, Ts=1e-3, gamma=0.1, observer={"Q": 1})
+
+
+def test_reproduce_tuning_writes_the_table(tmp_path, monkeypatch):
+    from dobsym import cli
+    from dobsym.examples import tuning_study
+
+    assert cli.REPRODUCERS["tuning"] == "dobsym.examples.tuning_study:reproduce"
+    monkeypatch.setattr(tuning_study, "REDUCED",
+                        {"train": 1, "holdout": 2, "t_final": 0.5, "max_iter": 2})
+    text = tuning_study.reproduce(tmp_path)
+    assert "held-out" in text and (tmp_path / "tuning.md").read_text().strip() == text
+    import json
+
+    out = json.loads((tmp_path / "tuning.json").read_text())
+    assert out["tuned"]["spectral_radius"] < 1 and out["grid"]["spectral_radius"] < 1
+    assert out["grid"]["points"] == (out["tuned"]["evaluations"]
+                                     + out["tuned"]["gradient_evaluations"])
