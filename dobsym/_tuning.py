@@ -6,7 +6,8 @@ given gain, the scalings of K_w,i) map to the controller's matrices symbolically
 loops of a batch of scenarios (noise seeds, parameter sets, disturbances) are one CasADi graph
 (:mod:`dobsym._tuning_loop`: the simulator's RK4 plant step and the controller step on those
 matrices, ``mapaccum`` over time, ``map`` over scenarios); IPOPT minimizes the mean objective
-with its exact gradient by reverse-mode AD (limited-memory Hessian), subject to a
+with its exact gradient by reverse-mode AD (limited-memory Hessian; the result is the
+feasible iterate of least objective), subject to a
 differentiable certificate of the design model's sampled loop M(theta):
 
     log ||M^k||_F / k <= log(max_radius),     k = 2^power,
@@ -48,11 +49,12 @@ class TuningObjective:
 
     ``kind="cost"``: the cost (2.9) ``int z'z + gamma u'Ru dt`` over the run (``gamma``,
     ``R``: the weights of the cost, fixed while the design's own gamma is tuned);
+    ``"risk"``: the glucose risk index with a penalty below 54 mg/dl (:meth:`risk`);
     ``"rms"``: sqrt(int s_i^2 dt / T) of signal ``signal`` (``"z"`` or ``"u"``, the applied
     input) entry ``index``; ``"peak"``: the smoothed peak of |s_i| over the sample instants,
     ``tau log sum_k exp(sqrt(s_ik^2 + tau^2) / tau)`` (log-sum-exp of temperature ``tau``, in
     the units of the signal: at most ``tau (1 + log N)`` above the exact peak). Build with
-    :meth:`cost`, :meth:`rms`, :meth:`peak`.
+    :meth:`cost`, :meth:`rms`, :meth:`peak`, :meth:`risk`.
 
     Examples
     --------
@@ -67,6 +69,9 @@ class TuningObjective:
     signal: str = "z"
     index: int = 0
     tau: float = 1.0
+    offset: float = 0.0
+    hypo: float = 54.0
+    penalty: float = 0.0
 
     @classmethod
     def cost(cls, gamma: float, R: ArrayLike | None = None) -> TuningObjective:
@@ -87,10 +92,36 @@ class TuningObjective:
         return cls(kind="peak", signal=signal, index=check_int("index", index),
                    tau=check_positive("tau", tau))
 
+    @classmethod
+    def risk(cls, index: int = 0, *, offset: float, hypo: float = 54.0,
+             penalty: float = 100.0, width: float = 1.0) -> TuningObjective:
+        """The glucose risk index of Kovatchev et al. (LBGI + HBGI, the mean over the samples
+        of ``10 f(G)^2``, ``f(G) = 1.509 (ln(G)^1.084 - 5.381)``, G in mg/dl) of the output
+        ``z[index]`` (a deviation: ``G = offset + z``), plus ``penalty`` times the mean of
+        ``(width softplus((hypo - G) / width))^2``: a steep, smooth penalty below ``hypo``
+        (54 mg/dl, level-2 hypoglycaemia). The exact metric (:meth:`exact`) is the index
+        itself and ``hypo_readings`` counts the samples below ``hypo``."""
+        return cls(kind="risk", signal="z", index=check_int("index", index),
+                   tau=check_positive("width", width),
+                   offset=check_positive("offset", offset), hypo=check_positive("hypo", hypo),
+                   penalty=check_positive("penalty", penalty, allow_zero=True))
+
     @property
     def metric(self) -> str:
         """The exact metric of :class:`~dobsym.SimulationResult` the objective smooths."""
+        if self.kind == "risk":
+            return "risk_index"
         return "cost" if self.kind == "cost" else f"{self.kind}_{self.signal}[{self.index}]"
+
+    def exact(self, result: Any) -> dict[str, float]:
+        """The exact metric of a :class:`~dobsym.SimulationResult` (for the risk index, with
+        ``hypo_readings``: the samples below ``hypo``); others read ``result.metrics``."""
+        if self.kind != "risk":
+            return {self.metric: float(result.metrics[self.metric])}
+        G = self.offset + np.asarray(result.z)[:, self.index]
+        f = 1.509 * (np.log(np.maximum(G, 1.0)) ** 1.084 - 5.381)
+        return {"risk_index": float(np.mean(10.0 * f * f)),
+                "hypo_readings": float(np.sum(G < self.hypo))}
 
     def per_run(self, nz: int, m: int) -> Any:
         """``(quads, samples, horizon) -> J`` (MX) for the loop's layouts: quads rows
@@ -104,6 +135,12 @@ class TuningObjective:
             if self.kind == "cost":
                 return ca.sum2(ca.sum1(Q[:nz, :]) + self.gamma * Q[nz + m, :])
             row = self.index if self.signal == "z" else nz + self.index
+            if self.kind == "risk":
+                G = self.offset + S[row, :]
+                f = 1.509 * (ca.log(ca.fmax(G, 1.0)) ** 1.084 - 5.381)
+                v = (self.hypo - G) / self.tau
+                soft = self.tau * (ca.fmax(v, 0) + ca.log1p(ca.exp(-ca.fabs(v))))
+                return ca.sum2(10.0 * f**2 + self.penalty * soft**2) / S.size2()
             if self.kind == "rms":
                 qrow = self.index if self.signal == "z" else nz + self.index
                 return ca.sqrt(ca.sum2(Q[qrow, :]) / horizon)
@@ -148,6 +185,10 @@ class TuningResult:
     gradient_evaluations : int
     wall_time : float
         Seconds, for the whole call.
+    diagnostics : Mapping
+        ``iterations`` (IPOPT), ``grid_values`` (grid search), and for the risk objective
+        ``hypo_runs``: per design, the training and held-out runs with any reading below
+        ``hypo`` (a diverged run counts).
     """
 
     names: tuple[str, ...]
@@ -194,10 +235,17 @@ def radius_bound(M: Any, power: int) -> Any:
 
 
 def _evaluate(plant: object, ctrl: SampledController, scenarios: Sequence[Mapping[str, Any]],
-              metric: str, common: dict[str, Any]) -> np.ndarray:
-    """The exact metric per scenario by :func:`dobsym.campaign` (NaN: diverged)."""
-    res = campaign(plant, ctrl, scenarios=list(scenarios), **common)
-    return np.asarray(res.metrics.get(metric, np.full(len(scenarios), np.nan)), dtype=float)
+              obj: TuningObjective, common: dict[str, Any]) -> tuple[np.ndarray, int | None]:
+    """The exact metric per scenario by :func:`dobsym.campaign` (NaN: diverged) and, for the
+    risk index, the number of runs with a reading below ``hypo`` (a diverged run counts)."""
+    res = campaign(plant, ctrl, scenarios=list(scenarios),
+                   metrics=obj.exact if obj.kind == "risk" else None, **common)
+    nan = np.full(len(scenarios), np.nan)
+    v = np.asarray(res.metrics.get(obj.metric, nan), dtype=float)
+    if obj.kind != "risk":
+        return v, None
+    h = np.asarray(res.metrics.get("hypo_readings", nan), dtype=float)
+    return v, int(np.sum(~(h == 0)))
 
 
 def _mean(v: np.ndarray) -> float:
@@ -342,27 +390,77 @@ def tuning_problem(
     return TuningProblem(sp, obj, loop, nz, power, ctrl0, R, simulate_kw)
 
 
+class _BestIterate(ca.Callback):
+    """IPOPT's iteration callback: keeps the feasible iterate of least objective (IPOPT's last
+    iterate need not be it on a nonconvex problem: its filter may accept increases of f)."""
+
+    def __init__(self, nx: int, ng: int, g_max: float) -> None:
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.g_max = nx, ng, g_max
+        self.f = math.inf
+        self.x: np.ndarray | None = None
+        self.construct("tune_iterations", {})
+
+    def get_n_in(self) -> int:
+        return int(ca.nlpsol_n_out())
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return str(ca.nlpsol_out(i))
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg: Any) -> list[Any]:
+        f = float(arg[1])
+        g = np.array(arg[2]).reshape(-1)
+        if math.isfinite(f) and f < self.f and np.all(g <= self.g_max + 1e-12):
+            self.f, self.x = f, np.array(arg[0]).reshape(-1)
+        return [0]
+
+
 def _solve_ipopt(space: DesignSpace, th: Any, J: Any, g: Any, max_radius: float | None,
                  max_iter: int, options: Mapping[str, Any] | None) -> tuple[np.ndarray, str,
                                                                             dict]:
+    """IPOPT (limited-memory Hessian, no watchdog) from theta_0; the best feasible iterate."""
+    g_max = math.log(max_radius) if max_radius is not None else math.inf
+    best = _BestIterate(space.size, 1 if max_radius is not None else 0, g_max)
     opts: dict[str, Any] = {"ipopt.hessian_approximation": "limited-memory",
                             "ipopt.max_iter": int(max_iter), "ipopt.print_level": 0,
                             "print_time": False, "ipopt.tol": 1e-6,
-                            "ipopt.acceptable_iter": 3}
+                            "ipopt.acceptable_iter": 3,
+                            "ipopt.watchdog_shortened_iter_trigger": 0,
+                            "ipopt.sb": "yes", "iteration_callback": best}
     opts.update(dict(options or {}))
     nlp: dict[str, Any] = {"x": th, "f": J}
     lbg: list[float] = []
     ubg: list[float] = []
     if max_radius is not None:
         nlp["g"] = g
-        lbg, ubg = [-math.inf], [math.log(max_radius)]
+        lbg, ubg = [-math.inf], [g_max]
     try:
         S = ca.nlpsol("tune", "ipopt", nlp, opts)
         sol = S(x0=space.theta0, lbx=space.lower, ubx=space.upper, lbg=lbg, ubg=ubg)
     except RuntimeError as exc:
         raise SolverError(f"tune: IPOPT failed ({exc})") from None
-    st = S.stats()
-    return np.array(sol["x"]).reshape(-1), str(st.get("return_status", "")), st
+    st = dict(S.stats())
+    x = np.array(sol["x"]).reshape(-1)
+    st["best_iterate_objective"] = best.f
+    if best.x is not None and best.f < float(sol["f"]):
+        x = best.x
+    return x, str(st.get("return_status", "")), st
 
 
 def tune(
@@ -481,17 +579,20 @@ def tune(
               "R": R, "workers": workers, **simulate_kw}
     ev = {"train": list(scenarios), "holdout": None if holdout is None else list(holdout)}
 
-    def both(c: SampledController) -> tuple[np.ndarray, np.ndarray | None]:
-        tr = _evaluate(plant, c, ev["train"] or [], obj.metric, common)
-        ho = None if ev["holdout"] is None else _evaluate(plant, c, ev["holdout"], obj.metric,
-                                                         common)
-        return tr, ho
+    def both(c: SampledController) -> tuple[np.ndarray, np.ndarray | None, list]:
+        tr, h_tr = _evaluate(plant, c, ev["train"] or [], obj, common)
+        ho, h_ho = (None, None) if ev["holdout"] is None else _evaluate(plant, c, ev["holdout"],
+                                                                       obj, common)
+        return tr, ho, [h_tr, h_ho]
 
-    tr, ho = both(ctrl)
+    tr, ho, hypo = both(ctrl)
     base: dict[str, dict[str, float | None]] = {}
+    hypo_runs = {"tuned": hypo}
     for name, c in {"start": ctrl0, **dict(baselines or {})}.items():
-        btr, bho = both(c)
+        btr, bho, hypo_runs[name] = both(c)
         base[name] = {"train": _mean(btr), "holdout": None if bho is None else _mean(bho)}
+    if obj.kind == "risk":  # runs with a reading below hypo: (training, held-out)
+        diag["hypo_runs"] = hypo_runs
     return TuningResult(
         names=sp.names, theta=theta, theta0=sp.theta0.copy(), controller=ctrl,
         spectral_radius=float(ctrl.spectral_radius), radius_bound=math.exp(g_opt),

@@ -249,3 +249,59 @@ def test_reproduce_tuning_writes_the_table(tmp_path, monkeypatch):
     assert out["tuned"]["spectral_radius"] < 1 and out["grid"]["spectral_radius"] < 1
     assert out["grid"]["points"] == (out["tuned"]["evaluations"]
                                      + out["tuned"]["gradient_evaluations"])
+
+
+# --- glucose: the risk index ------------------------------------------------------------------
+
+
+def _glucose_scenarios(n, seed):
+    """The meals of Sec. 3.6 moved by up to 30 min and scaled by 0.7-1.3, CGM-like white noise
+    of 5 mg/dl per 5-min sample (an assumption, not from the thesis)."""
+    from dobsym.examples import glucose_study as gs
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        meals = [(t + rng.uniform(-30, 30), g * rng.uniform(0.7, 1.3))
+                 for t, g in gs.GLUCOSE_MEALS]
+        out.append({"noise": dobsym.noise.White(5.0, seed=100 * seed + i),
+                    "exogenous": (lambda ml: (lambda t: gs.meal_appearance(t, ml)))(meals)})
+    return out
+
+
+@pytest.fixture(scope="module")
+def glucose():
+    from dobsym.examples import glucose_study as gs
+
+    case = gs.glucose()
+    lim = -np.asarray(case.u_op)  # u_I >= 0
+    sp = dobsym.design_space(case.model, r=2, Ts=gs.GLUCOSE_TS, gamma=1e-4, R=1.0,
+                             observer={"Q_w": [[1e-8]], "R_v": [[25.0]]}, u_min=lim)
+    return case, sp, lim
+
+
+def test_gradient_matches_finite_differences_glucose_risk(glucose):
+    # the risk index with the penalty below 54 mg/dl, through an active u_I >= 0 limit
+    case, sp, lim = glucose
+    obj = dobsym.TuningObjective.risk(0, offset=100.0)
+    pb = dobsym.tuning_problem(sp, case, _glucose_scenarios(2, 3), obj, t_final=480.0,
+                               substeps=10)
+    u = pb.trajectory(_moved(sp), 0)["sample"][:, 1]
+    assert np.sum(u == lim[0]) >= 3  # the limit is active (on 4 of the 96 samples)
+    _fd_check(pb, _moved(sp))
+
+
+def test_tuned_glucose_lowers_the_risk_on_held_out_days(glucose):
+    from dobsym.examples import glucose_study as gs
+
+    case, sp, _ = glucose
+    obj = dobsym.TuningObjective.risk(0, offset=100.0)
+    res = dobsym.tune(sp, case, _glucose_scenarios(3, 1), obj, t_final=1440.0,
+                      holdout=_glucose_scenarios(6, 2), substeps=10, max_iter=10, workers=1,
+                      baselines={"thesis": gs.controllers(case)["dobc_r2"]},
+                      bounds={3: gs.GLUCOSE_BOUNDS})
+    print(f"\n{res.table()}\nruns with a reading < 54 mg/dl (train, held-out): "
+          f"{res.diagnostics['hypo_runs']}")
+    assert res.spectral_radius < 1
+    assert res.holdout < res.baselines["start"]["holdout"]
+    assert res.holdout < res.baselines["thesis"]["holdout"]
