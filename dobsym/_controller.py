@@ -95,6 +95,8 @@ class Controller(SampledController):
         ``(eta_hat, y, u) -> eta_hat_dot`` of (3.17a) (continuous observer).
     output : casadi.Function
         ``(eta_hat) -> u``, the clamped law (3.17b).
+    rate_limit, reference, operating_point
+        See :func:`controller` (``rate_limit=``, ``reference=``, ``x_op=`` ...).
     """
 
     design: DOBC | None

@@ -157,6 +157,13 @@ class SampledController:
         ``(eta, y, u_prev) -> u_raw``, the law before the limits.
     delay_samples : int
         Past inputs the carried state holds for an input delay it compensates (0 without).
+    rate_limit : ndarray (m,) or None
+        Largest rate of change of each input (units per time unit), applied inside ``step``.
+    reference : ReferenceInput or None
+        The step's reference argument (``step(eta, y, u_prev, ref)``), see
+        :mod:`dobsym._controller_io`; None: the step takes three arguments.
+    operating_point : OperatingPoint or None
+        x_op, u_op, y_op, ref_op of :meth:`boundary_step` (absolute units at the boundary).
     """
 
     eso: ESO

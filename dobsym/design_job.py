@@ -225,7 +225,10 @@ def _sampled_controller(spec: DesignSpec, design: DOBC, eso: ESO, gain: Any, dis
     method = None if discrete else spec.method  # a discrete ESO brings its form
     if pred is None:
         return controller(design, eso, gain, Ts=spec.Ts, method=method, u_min=spec.u_min,
-                          u_max=spec.u_max, certify=False)
+                          u_max=spec.u_max, certify=False, rate_limit=spec.rate_limit,
+                          x_op=spec.operating_point.get("x_op"),
+                          u_op=spec.operating_point.get("u_op"),
+                          y_op=spec.operating_point.get("y_op"))
     K = design.K if spec.law == "dobc" else design.Kx
     return predictor_controller(pred, eso, gain, K, Ts=spec.Ts, method=method,
                                 u_min=spec.u_min, u_max=spec.u_max, certify=False)
@@ -389,7 +392,8 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
                      "how": res.shipped.observer_note, "given": sorted(spec.observer)},
         "sampling": {"Ts": dd.Ts, "method": dd.method, "design": spec.chain, "Phi": dd.Phi,
                      "Gamma_u": dd.Gamma_u, "Gamma_1": dd.Gamma_1, "Gamma_2": dd.Gamma_2},
-        "saturation": {"u_min": ctrl.u_min, "u_max": ctrl.u_max},
+        "saturation": {"u_min": ctrl.u_min, "u_max": ctrl.u_max,
+                       **({} if ctrl.rate_limit is None else {"rate_limit": ctrl.rate_limit})},
         "certificates": {"are_residual": des.are_residual,
                          "convergence_bandwidth": des.convergence_bandwidth,
                          **obs_cert,

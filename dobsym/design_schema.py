@@ -41,6 +41,10 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
     [saturation]                         # optional, model (deviation) coordinates
     u_min = [-100.0]
     u_max = [100.0]
+    rate_limit = [5000.0]                # optional: |du/dt| per time unit (not with delay)
+
+    [operating_point]                    # optional: the C works in absolute units
+    x_op = [0.0, 0.0, 0.015]             # n; u_op (m), y_op (p, default Cy x_op)
 
     [codegen]                            # optional
     precision = "double"                 # or "float"
@@ -90,7 +94,7 @@ import math
 import os
 import stat
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
@@ -124,12 +128,13 @@ CHAINS = ("sampled", "continuous")
 
 _KEYS: dict[str, tuple[set[str], set[str]]] = {  # section -> (required, optional)
     "": (set(), {"name", "description", "model", "design", "observer", "sampling",
-                 "saturation", "codegen"}),
+                 "saturation", "codegen", "operating_point"}),
     "model": ({"A", "Bu", "Bw"}, {"Cy", "Cz", "delay"}),
     "design": ({"gamma"}, {"R", "r", "law"}),
     "observer": (set(), {"L", "poles", "bandwidth", "structure", "region", "delta", "kalman"}),
     "sampling": ({"Ts"}, {"method", "design"}),
-    "saturation": (set(), {"u_min", "u_max"}),
+    "saturation": (set(), {"u_min", "u_max", "rate_limit"}),
+    "operating_point": (set(), {"x_op", "u_op", "y_op"}),
     "codegen": (set(), {"precision", "name"}),
 }
 _REQUIRED_SECTIONS = ("model", "design", "observer", "sampling")
@@ -163,6 +168,8 @@ class DesignSpec:
     text: str = ""
     law: str = "dobc"
     chain: str = "sampled"
+    rate_limit: np.ndarray | None = None
+    operating_point: Mapping[str, np.ndarray] = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -332,6 +339,11 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
                                  f"{model.m} inputs is a delay line of {line} inputs, over the "
                                  f"limit of {MAX_DELAY_INPUTS}")
     lims = _saturation(sec["saturation"], model)
+    op = _operating_point(sec["operating_point"], model)
+    if delay > 0 and ("rate_limit" in lims or op):
+        raise ModelFileError("saturation.rate_limit" if "rate_limit" in lims else
+                             "operating_point", "is not supported with model.delay > 0 (the "
+                             "DOBP controller) yet")
     cg = sec["codegen"]
     precision = cast(Precision, _choice("codegen.precision", cg.get("precision", "double"),
                                         ("double", "float")))
@@ -344,7 +356,7 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
                       observer=observer, Ts=float(Ts), method=method, u_min=lims.get("u_min"),
                       u_max=lims.get("u_max"), precision=precision,
                       description=str(top.get("description", "")), text=text, law=law,
-                      chain=chain)
+                      chain=chain, rate_limit=lims.get("rate_limit"), operating_point=op)
 
 
 def _model(mdl: Mapping[str, Any]) -> tuple[DisturbedModel, float]:
@@ -417,7 +429,7 @@ def _observer(obs: Mapping[str, Any], model: DisturbedModel, r: int) -> dict[str
 def _saturation(sat: Mapping[str, Any], model: DisturbedModel) -> dict[str, np.ndarray]:
     """The [saturation] table: u_min and u_max (each optional), a number or m entries."""
     lims = {}
-    for k in ("u_min", "u_max"):
+    for k in ("u_min", "u_max", "rate_limit"):
         if k in sat:
             v = sat[k]
             _check_numbers(f"saturation.{k}", v)
@@ -429,7 +441,24 @@ def _saturation(sat: Mapping[str, Any], model: DisturbedModel) -> dict[str, np.n
             lims[k] = np.array(arr)
     if "u_min" in lims and "u_max" in lims and np.any(lims["u_min"] > lims["u_max"]):
         raise ModelFileError("saturation", "u_min must not exceed u_max")
+    if "rate_limit" in lims and not np.all(lims["rate_limit"] > 0):
+        raise ModelFileError("saturation.rate_limit", "must be positive")
     return lims
+
+
+def _operating_point(op: Mapping[str, Any], model: DisturbedModel) -> dict[str, np.ndarray]:
+    """The [operating_point] table: x_op (n), u_op (m), y_op (p), each optional."""
+    out = {}
+    for k, size, what in (("x_op", model.n, "n"), ("u_op", model.m, "m"),
+                          ("y_op", model.p, "p")):
+        if k in op:
+            _check_numbers(f"operating_point.{k}", op[k])
+            arr = np.atleast_1d(np.asarray(op[k], dtype=float))
+            if arr.shape != (size,):
+                raise ModelFileError(f"operating_point.{k}", f"must have {what} = {size} "
+                                     f"entries; got shape {arr.shape}")
+            out[k] = arr
+    return out
 
 
 def load_design_file(path: str | os.PathLike[str]) -> DesignSpec:

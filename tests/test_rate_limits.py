@@ -113,3 +113,40 @@ def test_c_rate_limit_in_own_mode_never_exceeded(tmp_path):
 def test_bad_rate_limit(bad):
     with pytest.raises(ModelError, match="rate_limit"):
         motor_controller(rate_limit=bad)
+
+
+# --- the model file of `dobsym design` ----------------------------------------------------------
+
+def _motor_file(**extra) -> dict:
+    import tomllib
+
+    data = tomllib.loads(MOTOR.read_text())
+    for sec, vals in extra.items():
+        data.setdefault(sec, {}).update(vals)
+    return data
+
+
+def test_model_file_rate_limit_and_operating_point_reach_the_controller(tmp_path):
+    from dobsym.design_job import run_design
+    from dobsym.design_schema import parse_design
+
+    spec = parse_design(_motor_file(saturation={"rate_limit": 40.0, "u_max": 3.0},
+                                    operating_point={"x_op": [1.0, 0.0, 0.0]}))
+    assert spec.rate_limit.tolist() == [40.0]
+    assert spec.operating_point["x_op"].tolist() == [1.0, 0.0, 0.0]
+    ctrl = run_design(spec, tmp_path / "job").controller
+    assert ctrl.rate_limit.tolist() == [40.0]
+    assert ctrl.operating_point.y_op.tolist() == [1.0, 0.0]  # Cy x_op
+
+
+@pytest.mark.parametrize("extra, key", [
+    ({"saturation": {"rate_limit": -1.0}}, "saturation.rate_limit"),
+    ({"saturation": {"rate_limit": [1.0, 2.0]}}, "saturation.rate_limit"),
+    ({"operating_point": {"x_op": [1.0]}}, "operating_point.x_op"),
+    ({"operating_point": {"speed": 1.0}}, "operating_point"),
+])
+def test_model_file_bad_rate_limit_or_operating_point(extra, key):
+    from dobsym.design_schema import ModelFileError, parse_design
+
+    with pytest.raises(ModelFileError, match=key.replace(".", r"\.")):
+        parse_design(_motor_file(**extra))

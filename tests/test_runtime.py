@@ -189,3 +189,15 @@ def test_runtime_errors_keep_the_state():
     plain = motor_controller().runtime()
     with pytest.raises(ModelError, match="ref must be None"):
         plain.step([0.0, 0.0], [1.0])
+
+
+def test_a_tracking_controller_pickles_with_its_reference_limits_and_operating_point():
+    import pickle
+
+    ctrl = motor_tracking()
+    ctrl.runtime()  # caches the boundary step (not pickled)
+    back = pickle.loads(pickle.dumps(ctrl))
+    args = (np.full(ctrl.state_size, 0.1), [1.2, 0.3], [0.4], [1.5])
+    for a, b in zip(ctrl.boundary_step()(*args), back.boundary_step()(*args), strict=True):
+        assert np.array_equal(np.array(a), np.array(b))
+    assert back.reference.kind == "samples" and back.rate_limit.tolist() == [40.0]
