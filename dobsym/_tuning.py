@@ -253,19 +253,24 @@ def _mean(v: np.ndarray) -> float:
 
 
 def _grid_points(space: DesignSpace, budget: int, seed: int) -> np.ndarray:
-    """theta_0 and budget - 1 points of the tensor grid over the bounds (k >= 2 levels per
-    parameter; a seeded random subset when k^d exceeds the budget)."""
+    """theta_0 and budget - 1 points of the tensor grid over the bounds: per parameter k >= 2
+    levels evenly spread from its lower to its upper bound, and its theta_0 (so that every
+    level set holds the start); a seeded random subset when the grid exceeds the budget."""
     d = space.size
     k = max(2, int(math.floor((budget - 1) ** (1.0 / d) + 1e-9))) if budget > 1 else 2
-    levels = [np.linspace(lo, hi, k) for lo, hi in zip(space.lower, space.upper, strict=True)]
-    total = k ** d
+    levels = [np.unique(np.append(np.linspace(lo, hi, k), t0))
+              for lo, hi, t0 in zip(space.lower, space.upper, space.theta0, strict=True)]
+    shape = tuple(lv.size for lv in levels)
+    total = int(np.prod(shape))
     rng = np.random.default_rng(seed)
     count = min(budget - 1, total)
     pick = rng.choice(total, size=count, replace=False) if total > count else np.arange(total)
     pts = [space.theta0]
     for flat in pick:
-        idx = np.unravel_index(int(flat), (k,) * d)
-        pts.append(np.array([levels[j][idx[j]] for j in range(d)]))
+        idx = np.unravel_index(int(flat), shape)
+        pt = np.array([levels[j][idx[j]] for j in range(d)])
+        if not np.array_equal(pt, space.theta0):
+            pts.append(pt)
     return np.array(pts)
 
 
@@ -513,7 +518,8 @@ def tune(
         The bound on the differentiable certificate (None: no stability constraint).
     solver : {"ipopt", "grid"}
         ``"grid"``: the best of ``grid_points`` evaluations (theta_0 and points of the tensor
-        grid over the bounds, seeded by ``seed``): the baseline of a grid search.
+        grid over the bounds whose levels include theta_0, a random subset seeded by ``seed``
+        when it has more points): the baseline of a grid search.
     max_iter : int
         IPOPT iterations.
     substeps, smooth : int, float
