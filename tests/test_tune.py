@@ -305,3 +305,20 @@ def test_tuned_glucose_lowers_the_risk_on_held_out_days(glucose):
     assert res.spectral_radius < 1
     assert res.holdout < res.baselines["start"]["holdout"]
     assert res.holdout < res.baselines["thesis"]["holdout"]
+
+
+def test_grid_search_spends_its_budget_and_holds_the_start():
+    plant, model = _scalar()
+    sp = dobsym.design_space(model, r=0, Ts=0.02, gamma=0.5,
+                             observer={"Q_w": [[50.0]], "R_v": [[1e-3]]})
+    scen = [{"x0": [0.2], "noise": dobsym.noise.White(0.01, seed=1)}]
+    pb = dobsym.tuning_problem(sp, plant, scen, COST, t_final=1.0)
+    res = dobsym.tune(sp, plant, scen, COST, t_final=1.0, solver="grid", grid_points=7,
+                      max_radius=None)
+    vals = res.diagnostics["grid_values"]
+    assert res.evaluations == vals.size == 7 and res.gradient_evaluations == 0
+    assert vals[0] == pytest.approx(pb.value(sp.theta0), rel=1e-12)  # theta_0 comes first
+    assert res.training_objective == pytest.approx(np.min(vals), rel=1e-12)
+    assert res.holdout is None and res.holdout_runs is None
+    assert res.train == pytest.approx(res.training_objective, rel=1e-9)  # campaign = loop
+    assert "| tuned (grid) |" in res.table()
