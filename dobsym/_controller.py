@@ -409,6 +409,8 @@ class PredictorController(SampledController):
     estimate: ca.Function
     predict: ca.Function
     law: ca.Function
+    rate_limit: np.ndarray | None = None
+    operating_point: OperatingPoint | None = None
 
     @property
     def model(self) -> DisturbedModel:
@@ -533,9 +535,13 @@ class PredictorController(SampledController):
 
     def with_gain(self, K: ArrayLike) -> PredictorController:
         """The same controller (ESO, DOBP, sampling, limits) with the feedback gain ``K``."""
+        op = self.operating_point
         return predictor_controller(self.predictor, self.eso, self.gain(), K, Ts=self.Ts,
                                     method=self.method, u_min=self.u_min, u_max=self.u_max,
-                                    certify=False)
+                                    certify=False, rate_limit=self.rate_limit,
+                                    x_op=None if op is None else op.x_op,
+                                    u_op=None if op is None else op.u_op,
+                                    y_op=None if op is None else op.y_op)
 
     def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
                        eps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -586,6 +592,10 @@ def predictor_controller(
     u_min: ArrayLike | None = None,
     u_max: ArrayLike | None = None,
     certify: bool = True,
+    rate_limit: ArrayLike | None = None,
+    x_op: ArrayLike | None = None,
+    u_op: ArrayLike | None = None,
+    y_op: ArrayLike | None = None,
 ) -> PredictorController:
     """Sampled ESO (5.14a) + DOBP (5.14b)/(5.16) + FSA law (5.19) for an input-delay model.
 
@@ -616,6 +626,9 @@ def predictor_controller(
         delayed design model is unstable; False builds it anyway.
     u_min, u_max : array_like (m,), optional
         Actuator limits; the law is clamped and the clamped command enters the buffer.
+    rate_limit, x_op, u_op, y_op : array_like, optional
+        Rate limits and the operating point (absolute units of ``boundary_step``, the C and
+        ``runtime()``), as for :func:`controller`.
 
     Returns
     -------
@@ -652,13 +665,16 @@ def predictor_controller(
             f"([Kx, Kw] on [x_hat; w_hat_r](t + Dt)); got shape {K_.shape}"
         )
     lo, hi = limits(u_min, u_max, m)
+    rate = check_rate_limit(rate_limit, m, T)
+    op = operating_point(eso.model, None, None, x_op, u_op, y_op, None)
     disc = eso.discretize(L if isinstance(L, ObserverGain) else L_, T, method=meth)
-    fns = _predictor_functions(predictor, eso, disc, K_, T, N, d, lo, hi)
+    fns = _predictor_functions(predictor, eso, disc, K_, T, N, d, lo, hi, rate)
     for a in (K_, L_):
         a.flags.writeable = False
     ctrl = PredictorController(
         predictor=predictor, eso=eso, L=L_, K=K_, Ts=T, method=meth, u_min=lo, u_max=hi,
-        delay_samples=d, horizon_samples=N, discrete=disc, **fns,
+        delay_samples=d, horizon_samples=N, discrete=disc, **fns, rate_limit=rate,
+        operating_point=op,
     )
     if certify:
         ctrl.certify()

@@ -7,6 +7,7 @@ import casadi as ca
 import numpy as np
 
 from ._controller_base import clamp
+from ._controller_io import limit_rate
 from ._linalg import expm
 from .errors import ModelError
 from .observer import ESO, DiscreteObserver
@@ -28,7 +29,8 @@ def _check_same_model(predictor: DOBP, eso: ESO) -> None:
 
 def _predictor_functions(predictor: DOBP, eso: ESO, disc: DiscreteObserver, K: np.ndarray,
                          T: float, N: int, d: int, lo: np.ndarray | None,
-                         hi: np.ndarray | None) -> dict[str, ca.Function]:
+                         hi: np.ndarray | None,
+                         rate: np.ndarray | None = None) -> dict[str, ca.Function]:
     """The SX Functions step, estimate, predict and law of the ESO + DOBP controller."""
     l, m, p, n = eso.l, eso.m, eso.p, eso.n
     obs = disc.step_function()
@@ -48,7 +50,8 @@ def _predictor_functions(predictor: DOBP, eso: ESO, disc: DiscreteObserver, K: n
     eta_next = ca.vertcat(zeta_next, ca.vec(window[:, 1:]))
     args, names = [eta, y, u_prev], ["eta", "y", "u_prev"]
     return {
-        "step": ca.Function("dobp_step", args, [eta_next, clamp(u_raw, lo, hi)], names,
+        "step": ca.Function("dobp_step", args,
+                            [eta_next, clamp(limit_rate(u_raw, u_prev, rate, T), lo, hi)], names,
                             ["eta_next", "u"]),
         "estimate": ca.Function("dobp_estimate", args, [eta_hat], names, ["eta_hat"]),
         "predict": ca.Function("dobp_prediction", args, [x_pred], names, ["x_pred"]),

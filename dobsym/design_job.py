@@ -231,7 +231,11 @@ def _sampled_controller(spec: DesignSpec, design: DOBC, eso: ESO, gain: Any, dis
                           y_op=spec.operating_point.get("y_op"))
     K = design.K if spec.law == "dobc" else design.Kx
     return predictor_controller(pred, eso, gain, K, Ts=spec.Ts, method=method,
-                                u_min=spec.u_min, u_max=spec.u_max, certify=False)
+                                u_min=spec.u_min, u_max=spec.u_max, certify=False,
+                                rate_limit=spec.rate_limit,
+                                x_op=spec.operating_point.get("x_op"),
+                                u_op=spec.operating_point.get("u_op"),
+                                y_op=spec.operating_point.get("y_op"))
 
 
 def _chain(spec: DesignSpec, name: str, eso: ESO, pred: DOBP | None) -> Chain:

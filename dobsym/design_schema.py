@@ -41,7 +41,7 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
     [saturation]                         # optional, model (deviation) coordinates
     u_min = [-100.0]
     u_max = [100.0]
-    rate_limit = [5000.0]                # optional: |du/dt| per time unit (not with delay)
+    rate_limit = [5000.0]                # optional: |du/dt| per time unit
 
     [operating_point]                    # optional: the C works in absolute units
     x_op = [0.0, 0.0, 0.015]             # n; u_op (m), y_op (p, default Cy x_op)
@@ -340,10 +340,6 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
                                  f"limit of {MAX_DELAY_INPUTS}")
     lims = _saturation(sec["saturation"], model)
     op = _operating_point(sec["operating_point"], model)
-    if delay > 0 and ("rate_limit" in lims or op):
-        raise ModelFileError("saturation.rate_limit" if "rate_limit" in lims else
-                             "operating_point", "is not supported with model.delay > 0 (the "
-                             "DOBP controller) yet")
     cg = sec["codegen"]
     precision = cast(Precision, _choice("codegen.precision", cg.get("precision", "double"),
                                         ("double", "float")))

@@ -109,6 +109,24 @@ def test_c_rate_limit_in_own_mode_never_exceeded(tmp_path):
     assert np.sum(np.abs(du - RATE * ctrl.Ts) <= 1e-12) >= 50
 
 
+def test_the_predictor_controller_is_rate_limited_too():
+    # the motor with a 5 ms input delay: ESO + DOBP, the rate limit inside its step
+    spec = load_design_file(MOTOR)
+    delayed = spec.model.replace(delay=0.005)
+    design = dobsym.dobc(spec.model, spec.gamma, spec.R, r=1, Ts=spec.Ts)
+    eso = ESO(delayed, 1)
+    gain = eso.place(spec.observer["poles"], Ts=spec.Ts, form="current")
+    ctrl = dobsym.predictor_controller(dobsym.dobp(delayed, 0.005, r=1), eso, gain, design.K,
+                                       Ts=spec.Ts, rate_limit=RATE, u_min=-U_MAX, u_max=U_MAX)
+    tr = dobsym.record_trace(ctrl, 2000)
+    du = np.abs(np.diff(np.vstack([tr.u_prev[:1], tr.u]), axis=0))
+    assert np.all(du <= RATE * ctrl.Ts * (1 + 1e-12))
+    assert np.sum(du >= RATE * ctrl.Ts * (1 - 1e-12)) >= 50
+    plain = dobsym.predictor_controller(dobsym.dobp(delayed, 0.005, r=1), eso, gain, design.K,
+                                        Ts=spec.Ts)
+    assert np.array_equal(plain.sampled_loop().matrix, ctrl.sampled_loop().matrix)
+
+
 @pytest.mark.parametrize("bad", [-1.0, 0.0, [1.0, 2.0], "fast", np.inf])
 def test_bad_rate_limit(bad):
     with pytest.raises(ModelError, match="rate_limit"):
@@ -150,3 +168,14 @@ def test_model_file_bad_rate_limit_or_operating_point(extra, key):
 
     with pytest.raises(ModelFileError, match=key.replace(".", r"\.")):
         parse_design(_motor_file(**extra))
+
+
+def test_model_file_rate_limit_reaches_the_delayed_models_predictor_controller(tmp_path):
+    from dobsym.design_job import run_design
+    from dobsym.design_schema import parse_design
+
+    spec = parse_design(_motor_file(model={"delay": 0.005}, saturation={"rate_limit": 40.0},
+                                    operating_point={"u_op": [0.5]}))
+    ctrl = run_design(spec, tmp_path / "job").controller
+    assert isinstance(ctrl, dobsym.PredictorController)
+    assert ctrl.rate_limit.tolist() == [40.0] and ctrl.operating_point.u_op.tolist() == [0.5]

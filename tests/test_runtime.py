@@ -53,6 +53,19 @@ def maglev_controller():
                              x_op=case.x_op, u_op=case.u_op)
 
 
+def delayed_motor_controller():
+    # the motor with a 5 ms input delay (5 samples): ESO + DOBP + the DOBC gain on the
+    # prediction, rate and magnitude limits, an operating input of 0.5 V
+    spec = load_design_file(MOTOR)
+    delayed = spec.model.replace(delay=0.005)
+    design = dobsym.dobc(spec.model, spec.gamma, spec.R, r=1, Ts=spec.Ts)
+    eso = ESO(delayed, 1)
+    gain = eso.place(spec.observer["poles"], Ts=spec.Ts, form="current")
+    return dobsym.predictor_controller(dobsym.dobp(delayed, 0.005, r=1), eso, gain, design.K,
+                                       Ts=spec.Ts, rate_limit=40.0, u_min=-3.0, u_max=3.0,
+                                       u_op=[0.5], y_op=[1.0, 0.0])
+
+
 def held(model, Ts):
     """Exact ZOH discretization of x' = A x + [Bu, Bw] [u; w] (computed here)."""
     n, k = model.n, model.m + model.q
@@ -83,6 +96,7 @@ CASES = {
     "dc_motor": (motor_tracking, [0.0, 0.0, 0.0], [0.02, 0.5],
                  lambda k: [1.0 + 0.5 * (k >= 100)]),  # absolute: the op, then +0.5 rad
     "maglev": (maglev_controller, [0.5, 0.0, 2e-3], [0.0, 0.05, 0.0], None),
+    "dc_motor_delayed": (delayed_motor_controller, [0.2, 0.0, 0.0], [0.02, 0.5], None),
 }
 
 
