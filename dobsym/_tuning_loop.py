@@ -36,7 +36,8 @@ from .errors import ArgumentTypeError, ModelError
 __all__ = ["SCENARIO_KEYS", "TrainingLoop", "pack", "setup_runs"]
 
 #: The keywords of :func:`dobsym.simulate` a scenario may set.
-SCENARIO_KEYS = ("x0", "exogenous", "noise", "params", "process_noise", "bounds")
+SCENARIO_KEYS = ("x0", "exogenous", "noise", "params", "process_noise", "bounds", "x_op",
+                 "u_op", "actuator_min", "actuator_max")
 _SIM = ("x0", "exogenous", "measure", "output", "x_op", "u_op", "eta_hat0", "u_prev",
         "actuator_min", "actuator_max", "bounds", "state_names", "gamma", "R", "dt",
         "time_unit", "process_noise", "t_final", "noise", "params")
@@ -110,7 +111,8 @@ def setup_runs(plant: object, ctrl0: SampledController, scenarios: Sequence[Mapp
 
 @dataclass(frozen=True, eq=False)
 class _Group:
-    """Scenarios that share one step Function (exogenous input, noise structure)."""
+    """Scenarios that share one step Function (exogenous input, noise structure, operating
+    point and actuator limits)."""
 
     spec: LoopSpec
     runs: list[_Run]
@@ -135,7 +137,9 @@ class TrainingLoop:
         for i, (run, key) in enumerate(zip(runs, keys, strict=True)):
             sp = run.spec
             q = None if sp.quantize is None else tuple(sp.quantize.tolist())
-            g = (id(key), sp.noise, sp.process_noise, q, run.t_grid.size)
+            op = tuple(np.concatenate([sp.plant.x_op, sp.plant.u_op]).tolist())
+            act = tuple(None if a is None else tuple(a.tolist()) for a in sp.actuator)
+            g = (id(key), sp.noise, sp.process_noise, q, run.t_grid.size, op, act)
             if g not in groups:
                 groups[g] = _Group(spec=sp, runs=[], index=[])
             groups[g].runs.append(run)

@@ -241,11 +241,14 @@ def test_reproduce_tuning_writes_the_table(tmp_path, monkeypatch):
     assert cli.REPRODUCERS["tuning"] == "dobsym.examples.tuning_study:reproduce"
     monkeypatch.setattr(tuning_study, "REDUCED",
                         {"train": 1, "holdout": 2, "t_final": 0.5, "max_iter": 2})
+    monkeypatch.setattr(tuning_study, "GLUCOSE_REDUCED", {"train": 1, "holdout": 1,
+                                                          "max_iter": 1})
     text = tuning_study.reproduce(tmp_path)
     assert "held-out" in text and (tmp_path / "tuning.md").read_text().strip() == text
+    assert "risk index" in text
     import json
 
-    out = json.loads((tmp_path / "tuning.json").read_text())
+    out = json.loads((tmp_path / "tuning.json").read_text())["maglev"]
     assert out["tuned"]["spectral_radius"] < 1 and out["grid"]["spectral_radius"] < 1
     assert out["grid"]["points"] == (out["tuned"]["evaluations"]
                                      + out["tuned"]["gradient_evaluations"])
@@ -289,6 +292,28 @@ def test_gradient_matches_finite_differences_glucose_risk(glucose):
     u = pb.trajectory(_moved(sp), 0)["sample"][:, 1]
     assert np.sum(u == lim[0]) >= 3  # the limit is active (on 4 of the 96 samples)
     _fd_check(pb, _moved(sp))
+
+
+def _glucose_population(size):
+    from dobsym.examples import tuning_study
+
+    out = tuning_study.glucose_compare(size)
+    print("\n" + tuning_study.glucose_markdown(out))
+    best = out["tradeoff"][out["best_tradeoff"]]
+    assert out["tuned"]["spectral_radius"] < 1
+    assert out["tuned"]["holdout"] < best["holdout"]
+    assert out["tuned"]["hypo_runs"][1] <= best["hypo_runs"][1]
+    return out
+
+
+def test_tuned_glucose_population_beats_the_tradeoff_search_short():
+    # virtual patients (robustness study, issue 14) with AR(1) CGM noise, 24 h days
+    _glucose_population({"train": 3, "holdout": 6, "max_iter": 10})
+
+
+@pytest.mark.slow
+def test_tuned_glucose_population_beats_the_tradeoff_search_full():
+    _glucose_population({"train": 8, "holdout": 32, "max_iter": 20})
 
 
 def test_tuned_glucose_lowers_the_risk_on_held_out_days(glucose):

@@ -23,7 +23,8 @@ import numpy as np
 
 from . import maglev_study as ms
 
-__all__ = ["FULL", "MAGLEV_CV", "MAGLEV_SENSOR_SD", "REDUCED", "compare", "maglev_scenarios",
+__all__ = ["FULL", "GLUCOSE_FULL", "GLUCOSE_REDUCED", "MAGLEV_CV", "MAGLEV_SENSOR_SD",
+           "REDUCED", "compare", "glucose_compare", "glucose_scenarios", "maglev_scenarios",
            "maglev_space", "reproduce"]
 
 #: Sensor noise standard deviation per sample (current A, velocity m/s, gap m).
@@ -34,6 +35,9 @@ MAGLEV_CV: Mapping[str, float] = {"m_c": 0.05, "R_c": 0.10, "L_c": 0.10, "k_f": 
 #: Sizes: training and held-out scenarios, horizon (s), IPOPT iterations.
 REDUCED: Mapping[str, Any] = {"train": 4, "holdout": 8, "t_final": 2.0, "max_iter": 15}
 FULL: Mapping[str, Any] = {"train": 8, "holdout": 32, "t_final": 5.0, "max_iter": 30}
+#: Glucose sizes: training and held-out patients, IPOPT iterations (24 h days).
+GLUCOSE_REDUCED: Mapping[str, Any] = {"train": 4, "holdout": 8, "max_iter": 10}
+GLUCOSE_FULL: Mapping[str, Any] = {"train": 8, "holdout": 32, "max_iter": 20}
 
 
 def maglev_scenarios(n: int, seed: int) -> list[dict[str, Any]]:
@@ -98,6 +102,65 @@ def compare(size: Mapping[str, Any] = REDUCED, *, workers: int | None = 1) -> di
     }
 
 
+def glucose_scenarios(n: int, seed: int) -> list[dict[str, Any]]:
+    """``n`` virtual patients of the robustness study (issue 14,
+    :func:`~dobsym.examples.robustness_glucose.virtual_population` with ``seed``), each at its
+    own steady state with its basal insulin and pump limit, with the study's AR(1) CGM noise
+    (seeds ``seed + i``)."""
+    from ..noise import AR1
+    from . import robustness_glucose as rg
+
+    out = []
+    for i, patient in enumerate(rg.virtual_population(n, seed)):
+        x, ub = rg.patient_state(patient)
+        out.append({"params": patient, "x0": x, "x_op": x, "u_op": [ub],
+                    "actuator_min": [-ub], "noise": AR1(rg.CGM_SD, rg.CGM_CORR, seed=seed + i)})
+    return out
+
+
+def glucose_compare(size: Mapping[str, Any] = GLUCOSE_REDUCED, *,
+                    workers: int | None = 1) -> dict[str, Any]:
+    """The risk index (LBGI + HBGI, with the penalty below 54 mg/dl) of the day of Sec. 3.6
+    over virtual patients with CGM noise: :func:`dobsym.tune` from the robustness study's
+    Kalman ESO (scale 1, R_v = 5^2) with the sampled DOBC (gamma = 1e-4, r = 2), against the
+    r = 2 settings of the robustness study's trade-off search (Kalman scale x gamma, the DOBC
+    of Thm 3.3.1), the best of which is chosen on the training patients by the same index;
+    per design the held-out index and the patients with a reading below 54 mg/dl."""
+    from .._tuning import TuningObjective, tune
+    from .._tuning_space import design_space
+    from . import glucose_study as gs
+    from . import robustness_glucose as rg
+
+    case = gs.glucose()
+    p = case.params
+
+    def meals(t: Any) -> Any:
+        return gs.meal_appearance(t, gs.GLUCOSE_MEALS, V_G=p["V_G"], tau_m=p["tau_m"])
+
+    sp = design_space(case.model, r=2, Ts=gs.GLUCOSE_TS, gamma=1e-4, R=1.0,
+                      observer={"Q_w": [[rg.kalman_q()]], "R_v": [[rg.CGM_SD**2]]},
+                      u_min=-np.asarray(case.u_op))
+    obj = TuningObjective.risk(0, offset=100.0)
+    train = glucose_scenarios(int(size["train"]), 1)
+    hold = glucose_scenarios(int(size["holdout"]), 2)
+    settings = {f"tradeoff scale {s:g}, gamma {g:g}": rg.glucose_controller(
+        "dobc_r2", observer="kalman", gamma=g, kalman_scale=s, case=case)
+        for s in rg.TRADEOFF_SCALES for g in rg.TRADEOFF_GAMMAS}
+    settings = {k: c for k, c in settings.items() if c.spectral_radius < 1.0}
+    res = tune(sp, case, train, obj, t_final=gs.GLUCOSE_HORIZON, holdout=hold,
+               baselines=settings, max_iter=int(size["max_iter"]), substeps=10,
+               exogenous=meals, bounds={3: rg.BOUNDS}, workers=workers)
+    hypo = res.diagnostics["hypo_runs"]
+    rows = {name: {**dict(b), "hypo_runs": hypo[name]} for name, b in res.baselines.items()}
+    trade = [k for k in rows if k.startswith("tradeoff")]
+    best = min(trade, key=lambda k: rows[k]["train"]) if trade else None
+    return {"size": dict(size), "names": list(sp.names), "theta": res.theta.tolist(),
+            "tuned": {"train": res.train, "holdout": res.holdout, "hypo_runs": hypo["tuned"],
+                      "spectral_radius": res.spectral_radius, "status": res.status},
+            "start": rows["start"], "best_tradeoff": best,
+            "tradeoff": {k: rows[k] for k in trade}}
+
+
 def markdown(out: Mapping[str, Any]) -> str:
     """The table of :func:`compare`."""
     s = out["size"]
@@ -114,16 +177,38 @@ def markdown(out: Mapping[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def glucose_markdown(out: Mapping[str, Any]) -> str:
+    """The table of :func:`glucose_compare`."""
+    s = out["size"]
+    rows = [f"Glucose day of Sec. 3.6, virtual patients with AR(1) CGM noise: mean risk index "
+            f"(LBGI + HBGI) over {s['train']} training and {s['holdout']} held-out patients, "
+            "patients with a reading < 54 mg/dl", "",
+            "| design | train | held-out | < 54 (train) | < 54 (held-out) |",
+            "| --- | --- | --- | --- | --- |"]
+    best = out["best_tradeoff"]
+    items = [("tuned (IPOPT, exact gradient)", out["tuned"]), ("start", out["start"])]
+    if best is not None:
+        items.append((f"best of the trade-off search ({best[len('tradeoff '):]})",
+                      out["tradeoff"][best]))
+    for name, v in items:
+        h = v["hypo_runs"]
+        rows.append(f"| {name} | {v['train']:.6g} | {v['holdout']:.6g} | {h[0]} | {h[1]} |")
+    return "\n".join(rows)
+
+
 def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = None,
               full: bool = False) -> str:
-    """Run :func:`compare` (:data:`REDUCED`, or :data:`FULL`) and write ``tuning.md`` and
-    ``tuning.json`` into ``out_dir``; returns the Markdown."""
+    """Run :func:`compare` and :func:`glucose_compare` (:data:`REDUCED` and
+    :data:`GLUCOSE_REDUCED`, or the full sizes) and write ``tuning.md`` and ``tuning.json``
+    into ``out_dir``; returns the Markdown."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = progress if progress is not None else (lambda f, m="": None)
-    report(0.0, "tuning: IPOPT and a grid search")
-    res = compare(FULL if full else REDUCED)
-    text = markdown(res)
+    report(0.0, "tuning: MAGLEV, IPOPT and a grid search")
+    res = {"maglev": compare(FULL if full else REDUCED)}
+    report(0.5, "tuning: glucose population")
+    res["glucose"] = glucose_compare(GLUCOSE_FULL if full else GLUCOSE_REDUCED)
+    text = markdown(res["maglev"]) + "\n\n" + glucose_markdown(res["glucose"])
     (out / "tuning.md").write_text(text + "\n")
     (out / "tuning.json").write_text(json.dumps(res, indent=2) + "\n")
     report(1.0, "done")
