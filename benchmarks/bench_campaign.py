@@ -18,7 +18,8 @@ called with their defaults (integrator, substeps, compilation: printed from the 
    ``input_output_response`` (target >= 10x). The Python loop's largest state difference to
    ``simulate`` is printed: it is the same loop.
 
-Run: ``python benchmarks/bench_campaign.py [--runs N] [--skip-dask]`` (dask and python-control
+Run: ``python benchmarks/bench_campaign.py [--runs N] [--repeat R] [--skip-dask]
+[--skip-loop] [--skip-campaign]`` (dask and python-control
 from the ``[test]`` extra). The machine may be shared: each timing is the best of
 ``--repeat`` (default 1) measurements, the campaign configurations interleaved; the load
 average is printed.
@@ -236,11 +237,14 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--skip-dask", action="store_true")
     ap.add_argument("--skip-campaign", action="store_true")
+    ap.add_argument("--skip-loop", action="store_true", help="skip item 4 (fresh process, "
+                    "Python loop, python-control)")
     args = ap.parse_args()
     print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     case = maglev()
     ctl = controllers(case)["dobc_r2"]
-    _loop_part(case, ctl, args)
+    if not args.skip_loop:
+        _loop_part(case, ctl, args)
     if not args.skip_campaign:
         _campaign_part(case, ctl, args)
     print(f"load average at end: {os.getloadavg()[0]:.2f}")

@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from ._campaign_cache import cache_folder, chunk_keys, read_chunk, write_chunk
+from ._campaign_loop import run_finished
 from ._campaign_result import CampaignResult, FanSpec, fan_spec
 from ._controller_base import SampledController
 from ._simloop import Loop, LoopRun, build_loop, run_loop
@@ -217,8 +218,11 @@ def _one(job: _Job, i: int) -> dict[str, Any]:
         out["p"] = run.inputs.get("p", np.zeros(0)).tolist()
         loop = job.loop(i, run)
         s0 = _initial_state(run, kw.get("eta_hat0"), kw.get("u_prev"))
-        raw = run_loop(loop, s0, run.t_grid, run.inputs)
-        sig: Any = _signals(run, raw) if job.metrics is None and i not in job.keep else None
+        light = job.metrics is None and i not in job.keep
+        raw = run_finished(loop, s0, run.t_grid, run.inputs) if light else None
+        if raw is None:
+            raw = run_loop(loop, s0, run.t_grid, run.inputs)
+        sig: Any = _signals(run, raw) if light else None
         if sig is not None:
             values: Mapping[str, float] = _metrics(run, raw, sig.z, sig.u, sig.t, sig.t.size)
         else:

@@ -35,7 +35,7 @@ LAYERS: dict[str, int] = {
     "_simloop": 4, "_simulate": 4, "codegen": 4, "verify": 4,
     "_integrator": 4, "_jitcache": 4,
     "_tuning": 4, "_tuning_loop": 4, "_tuning_space": 4,  # differentiable tuning (issue 16)
-    "campaigns": 4, "_campaign_cache": 4, "_campaign_result": 4,
+    "campaigns": 4, "_campaign_cache": 4, "_campaign_result": 4, "_campaign_loop": 4,
     # 5: the design job
     "design_schema": 5, "design_job": 5, "design_report": 5, "design_io": 5,
     # 6: the thesis case studies
