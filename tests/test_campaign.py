@@ -344,3 +344,26 @@ def test_progress_bar_on_stderr(motor, capsys):
     assert "elapsed" in lines[-1] and "ETA" in lines[-1] and err.endswith("\n")
     campaign(plant, ctl, params=P, **MOTOR_KW)  # silent by default
     assert capsys.readouterr().err == ""
+
+
+def test_finished_runs_skip_run_loop_and_a_diverging_one_falls_back_to_it(motor, monkeypatch):
+    plant, ctl = motor
+    import dobsym.campaigns as camp
+
+    calls = []
+    real = camp.run_loop
+
+    def counting(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(camp, "run_loop", counting)
+    P = [{"ku": 2.0}, {"ku": -2.0}, {"ku": 2.2}]
+    res = campaign(plant, ctl, params=P, bounds={0: (-0.015, 0.015)}, workers=1, **MOTOR_KW)
+    assert list(res.status) == ["ok", "diverged", "ok"] and len(calls) == 1
+    for i in (0, 2):  # the metrics of the direct path are simulate's
+        sim = simulate(plant, ctl, params=P[i], bounds={0: (-0.015, 0.015)}, **MOTOR_KW)
+        assert {k: res.metrics[k][i] for k in sim.metrics} == dict(sim.metrics)
+    calls.clear()
+    campaign(plant, ctl, params=P[:1], keep_traces=[0], **MOTOR_KW)  # a kept trace: run_loop
+    assert len(calls) == 1
