@@ -150,6 +150,9 @@ def test_claims_of_the_study(out):
     assert tr["dobc_r1"]["rms_error"] < tr["dobc_r0"]["rms_error"] / 2
     assert tr["pid"]["rms_error"] == min(v["rms_error"] for v in tr.values())
     assert tr["dobc_r0"]["at_magnitude"] == 0.0  # r = 0 never saturates on the ramp
+    # the end of the ramp: DOBC r = 1 and PID overshoot by > 0.1 rad, the LADRC by < 5 mrad
+    assert min(tr["dobc_r1"]["overshoot"], tr["pid"]["overshoot"]) > 0.1
+    assert tr["adrc"]["overshoot"] < 5e-3
 
 
 def test_markdown_and_figures(out):

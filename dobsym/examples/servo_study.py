@@ -282,8 +282,8 @@ def run_loop(plant: Any, step: ca.Function, c0: Any, ref: np.ndarray, *,
 def metrics(t: np.ndarray, angle: np.ndarray, u: np.ndarray, rho: np.ndarray) -> dict[str, Any]:
     """Tracking error RMS (rad), peak |error| after the load step (rad), settling times
     (reference: into 2 % of the step, after :data:`T_REF`, judged before the load; load: into
-    2 mrad after :data:`T_LOAD`; inf if still outside at the end of the window), the final
-    error, RMS and peak voltage (V), the peak rate (V/s) and the fraction of samples at the
+    2 mrad after :data:`T_LOAD`; inf if still outside at the end of the window), the
+    overshoot above the setpoint before the load (rad), the final error, RMS and peak voltage (V), the peak rate (V/s) and the fraction of samples at the
     magnitude limit and at the rate limit."""
     e = angle - rho
     du = np.abs(np.diff(u, prepend=0.0))
@@ -300,6 +300,7 @@ def metrics(t: np.ndarray, angle: np.ndarray, u: np.ndarray, rho: np.ndarray) ->
             "peak_load_error": float(np.max(np.abs(e[after]))),
             "settle_ref": settle(T_REF, T_LOAD, SETTLE_BAND * ANGLE),
             "settle_load": settle(T_LOAD, t[-1] + TS, LOAD_BAND),
+            "overshoot": float(max(np.max(angle[(t >= T_REF) & (t < T_LOAD)]) - ANGLE, 0.0)),
             "final_error": float(e[-1]),
             "rms_u": float(np.sqrt(np.mean(u ** 2))), "max_u": float(np.max(np.abs(u))),
             "max_rate": float(np.max(du) / TS),
@@ -364,13 +365,14 @@ def markdown(out: Mapping[str, Any]) -> str:
             f"Ti = {p['Ti']:.4g} s, Td = {p['Td']:.4g} s; LADRC: omega_c = {a['omega_c']:g}, "
             f"omega_o = {a['omega_o']:g} rad/s, b0 = {a['b0']:g}.", "",
             "| scenario | controller | RMS error (mrad) | peak error after load (mrad) | "
-            "settling, reference (s) | settling, load (s) | final error (mrad) | "
-            "RMS u (V) | max u (V) | at |u| limit | at rate limit |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "settling, reference (s) | overshoot (mrad) | settling, load (s) | "
+            "final error (mrad) | RMS u (V) | max u (V) | at |u| limit | at rate limit |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s, ms in out["metrics"].items():
         for c, m in ms.items():
             rows.append(f"| {s} | {LABELS[c]} | {m['rms_error'] * 1e3:.1f} | "
                         f"{m['peak_load_error'] * 1e3:.2f} | {_secs(m['settle_ref'])} | "
+                        f"{m['overshoot'] * 1e3:.1f} | "
                         f"{_secs(m['settle_load'])} | {m['final_error'] * 1e3:+.2f} | "
                         f"{m['rms_u']:.2f} | {m['max_u']:.2f} | {m['at_magnitude']:.1%} | "
                         f"{m['at_rate']:.1%} |")
