@@ -42,6 +42,7 @@ REPRODUCERS: dict[str, str] = {
     "predictor": "dobsym.examples.delayed_oscillator_study:reproduce",
     "robustness": "dobsym.examples.robustness_study:reproduce",
     "tuning": "dobsym.examples.tuning_study:reproduce",  # issue 16: differentiable tuning
+    "servo": "dobsym.examples.servo_study:reproduce",  # issue 15: DC motor servo vs PID/ADRC
 }
 #: studies with a reduced default size and a full one (``dobsym reproduce NAME --full``)
 _FULL_SIZE = ("robustness",)

@@ -53,6 +53,21 @@ def test_reproduce_gains_writes_files(tmp_path, capsys):
     assert "Glucose DOBC" in capsys.readouterr().out
 
 
+def test_reproduce_servo_writes_the_table_json_and_figures(tmp_path, capsys):
+    import json
+
+    assert cli.REPRODUCERS["servo"] == "dobsym.examples.servo_study:reproduce"
+    assert cli.main(["reproduce", "servo", "--out", str(tmp_path)]) == 0
+    out = tmp_path / "servo"
+    for name in ("servo.md", "servo.json", "servo_signals.png", "servo_load.png"):
+        assert (out / name).stat().st_size > 0, name
+    data = json.loads((out / "servo.json").read_text())
+    assert set(data["metrics"]) == {"step", "trapezoid"}
+    assert set(data["metrics"]["step"]) == {"dobc_r0", "dobc_r1", "pid", "adrc"}
+    assert data["metrics"]["step"]["dobc_r0"]["settle_load"] is None  # not settled: null
+    assert "| step | DOBC r = 1 |" in capsys.readouterr().out
+
+
 def test_version_prints_the_version(capsys):
     import dobsym
 
