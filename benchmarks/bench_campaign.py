@@ -70,12 +70,13 @@ def _timed(fn, repeat):
     return best, out
 
 
-def _runs(case, n):
+def _runs(case, n, white_only=False):
     rng = np.random.default_rng(2024)
     p0 = case.params
     P = [{"m_c": p0["m_c"] * rng.uniform(0.95, 1.05), "R_c": p0["R_c"] * rng.uniform(0.9, 1.1),
           "L_c": p0["L_c"] * rng.uniform(0.9, 1.1)} for _ in range(n)]
-    V = [White(1e-5, seed=i) if i % 2 == 0 else AR1(1e-5, 0.9, seed=i) for i in range(n)]
+    V = [White(1e-5, seed=i) if i % 2 == 0 or white_only else AR1(1e-5, 0.9, seed=i)
+         for i in range(n)]
     return P, V
 
 
@@ -153,7 +154,7 @@ def _python_control(case, ctl, substeps, n_steps):
 
 
 def _campaign_part(case, ctl, args):
-    P, V = _runs(case, args.runs)
+    P, V = _runs(case, args.runs, args.white_only)
     kw = dict(t_final=T_FINAL, exogenous=rail_sine_velocity, params=P, noise=V,
               chunk=args.chunk)
     one = dict(t_final=T_FINAL, exogenous=rail_sine_velocity, params=P[0], noise=V[0])
@@ -236,6 +237,8 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--skip-dask", action="store_true")
+    ap.add_argument("--white-only", action="store_true", help="White noise for every run "
+                    "(AR1's samples are drawn by a Python loop, which holds the GIL)")
     ap.add_argument("--skip-campaign", action="store_true")
     ap.add_argument("--skip-loop", action="store_true", help="skip item 4 (fresh process, "
                     "Python loop, python-control)")

@@ -18,7 +18,7 @@ process workers and spawned processes alike.
 
 from __future__ import annotations
 
-import importlib
+import dataclasses
 import inspect
 import itertools
 import multiprocessing
@@ -43,6 +43,10 @@ from ._campaign_cache import cache_folder, chunk_keys, read_chunk, write_chunk
 from ._campaign_loop import run_finished
 from ._campaign_result import CampaignResult, FanSpec, fan_spec
 from ._controller_base import SampledController
+from ._integrator import Outcome as _Outcome
+from ._integrator import _check as _check_run
+from ._integrator import choose_compiler
+from ._integrator import run as _run_checked
 from ._simloop import Loop, LoopRun, build_loop, run_loop
 from ._simulate import (
     IntegratorOptions,
@@ -185,14 +189,8 @@ class _Job:
 
 
 def _compiler(opts: IntegratorOptions, spec: Any, steps: int) -> str | None:
-    """The compiler of one run as :func:`dobsym.simulate` chooses it: its per-run choice
-    (``choose_compiler`` of the engine's integrator module, where the default is "auto"),
-    else the option's compiler."""
-    try:
-        choose = importlib.import_module(f"{__package__}._integrator").choose_compiler
-    except (ImportError, AttributeError):
-        return opts.compiler
-    return choose(opts, spec, steps)[0]
+    """The compiler of one run as :func:`dobsym.simulate` chooses it."""
+    return choose_compiler(opts, spec, steps)[0]
 
 
 def _signals(run: _Run, raw: LoopRun) -> SimpleNamespace | None:
@@ -206,6 +204,20 @@ def _signals(run: _Run, raw: LoopRun) -> SimpleNamespace | None:
         off += size
     y, _, ua, _, z, _ = cols
     return SimpleNamespace(t=run.t_grid, x=raw.states[:spec.nx, :].T, y=y, u=ua, z=z)
+
+
+def _checked(opts: IntegratorOptions, run: _Run, loop: Loop, raw: LoopRun,
+             s0: np.ndarray) -> tuple[_Run, LoopRun]:
+    """The run as :func:`dobsym.simulate` ends it: an ``integrator="auto"`` RK4 run passes
+    simulate's step-doubling check, or is run again as simulate runs it (more substeps, or
+    CVODES)."""
+    if opts.method != "auto" or run.spec.method != "rk":
+        return run, raw
+    first = _Outcome(run.spec, loop, raw, {"integrator": ""})
+    if _check_run(opts, first, run.t_grid, run.inputs, 0) is None:
+        return run, raw
+    again = _run_checked(opts, run.spec, dict(run.notes), s0, run.t_grid, run.inputs)
+    return dataclasses.replace(run, spec=again.spec), again.raw
 
 
 def _one(job: _Job, i: int) -> dict[str, Any]:
@@ -222,6 +234,7 @@ def _one(job: _Job, i: int) -> dict[str, Any]:
         raw = run_finished(loop, s0, run.t_grid, run.inputs) if light else None
         if raw is None:
             raw = run_loop(loop, s0, run.t_grid, run.inputs)
+        run, raw = _checked(job.opts, run, loop, raw, s0)
         sig: Any = _signals(run, raw) if light else None
         if sig is not None:
             values: Mapping[str, float] = _metrics(run, raw, sig.z, sig.u, sig.t, sig.t.size)

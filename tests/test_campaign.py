@@ -367,3 +367,24 @@ def test_finished_runs_skip_run_loop_and_a_diverging_one_falls_back_to_it(motor,
     calls.clear()
     campaign(plant, ctl, params=P[:1], keep_traces=[0], **MOTOR_KW)  # a kept trace: run_loop
     assert len(calls) == 1
+
+
+def test_runs_that_fail_the_default_s_check_are_run_again_as_simulate_runs_them():
+    # simulate's default (integrator="auto") checks an RK4 run by step doubling and runs it
+    # again when the estimate exceeds rtol: the unstable oscillator (5.18) at 10 Hz (more
+    # substeps) and a step inside a period (CVODES); a campaign run ends the same way
+    A = np.array([[0.0, 1.0], [-9.0, 3.0]])
+    x, u, d = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("d")
+    plant = ca.Function("osc", [x, u, d], [ca.mtimes(ca.DM(A), x) + ca.vertcat(0, u + d)])
+    model = dobsym.DisturbedModel(A, [[0.0], [1.0]], [[0.0], [1.0]])
+    eso = ESO(model, 1)
+    ctl = dobsym.controller(dobsym.dobc(model, gamma=1.0, r=1), eso,
+                            eso.place([-6, -7, -8, -9]).L, Ts=0.1, certify=False)
+    S = [{"exogenous": [0.7]}, {"exogenous": lambda t: ca.if_else(t > 1.05, 0.7, 0.0)}]
+    kw = {"t_final": 3.0, "x0": [0.3, -0.1]}
+    res = campaign(plant, ctl, scenarios=S, fan=("x", 0), **kw)
+    for i, sc in enumerate(S):
+        sim = simulate(plant, ctl, **kw, **sc)
+        assert "gave an error estimate" in sim.diagnostics["integrator"]
+        assert {k: res.metrics[k][i] for k in sim.metrics} == dict(sim.metrics)
+        np.testing.assert_array_equal(res.fan["values"][i], sim.x[:, 0])
