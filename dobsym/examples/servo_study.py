@@ -283,8 +283,9 @@ def metrics(t: np.ndarray, angle: np.ndarray, u: np.ndarray, rho: np.ndarray) ->
     """Tracking error RMS (rad), peak |error| after the load step (rad), settling times
     (reference: into 2 % of the step, after :data:`T_REF`, judged before the load; load: into
     2 mrad after :data:`T_LOAD`; inf if still outside at the end of the window), the
-    overshoot above the setpoint before the load (rad), the final error, RMS and peak voltage (V), the peak rate (V/s) and the fraction of samples at the
-    magnitude limit and at the rate limit."""
+    overshoot above the setpoint before the load (rad), the final error (rad), RMS and peak
+    voltage (V), the peak rate (V/s) and the fraction of samples at the magnitude limit and
+    at the rate limit."""
     e = angle - rho
     du = np.abs(np.diff(u, prepend=0.0))
 
