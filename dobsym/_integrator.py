@@ -113,11 +113,11 @@ class IntegratorOptions:
     @property
     def compiler(self) -> str | None:
         """The compiler command of ``compile`` (None: run in the virtual machine). For
-        ``"auto"``: ``$CC`` or ``gcc`` when found and the method is not ``"cvodes"`` (the run
-        length is not known here; :func:`choose_compiler` decides for one run)."""
+        ``"auto"``: with ``method="auto"``, ``$CC`` or ``gcc`` when found (the run length is
+        not known here; :func:`choose_compiler` decides for one run), else None."""
         if self.compile == "auto":
             cc = (os.environ.get("CC") or "gcc").strip()
-            return cc if self.method != "cvodes" and compiler_found(cc) else None
+            return cc if self.method == "auto" and compiler_found(cc) else None
         return resolve_compiler(self.compile)
 
     @property

@@ -172,6 +172,7 @@ def test_explicit_methods_keep_their_meaning():
     rk = dobsym.simulate(plant, ctl, integrator="rk", **kw)
     assert rk.diagnostics["integrator"] == "RK4 (fixed step, 10 steps per period)"
     assert rk.diagnostics["error_estimate"] is None and not rk.diagnostics["compiled"]
+    assert dobsym.IntegratorOptions(method="rk").compiler is None  # compile="auto": the VM
     cv = dobsym.simulate(plant, ctl, integrator="cvodes", **kw)
     assert cv.diagnostics["integrator"] == "CVODES (BDF, rtol=1e-08, atol=1e-10)"
     given = dobsym.simulate(plant, ctl, substeps=7, **kw)
