@@ -171,3 +171,26 @@ def test_markdown_and_figures(out):
 def test_reference_names():
     with pytest.raises(dobsym.OptionError, match="reference name"):
         ss.reference("ramp", [0.0])
+
+
+def test_a_smaller_gamma_removes_the_dobc_creep():
+    # the creeping after the load is the model file's gentle gamma = 1e-3: at 1e-4 the r = 1
+    # DOBC is back inside 2 mrad in < 1 s with no residual; r = 1 beats r = 0 at every gamma
+    sw = ss.gamma_sweep((1e-3, 1e-4))
+    assert sw[1e-3]["dobc_r1"]["settle_load"] > 3.0
+    assert sw[1e-4]["dobc_r1"]["settle_load"] < 1.0
+    assert abs(sw[1e-4]["dobc_r1"]["final_error"]) < 2e-4
+    for g in sw:
+        assert sw[g]["dobc_r1"]["peak_load_error"] < sw[g]["dobc_r0"]["peak_load_error"]
+
+
+def test_a_slower_ladrc_estimates_the_load_too_slowly():
+    # the module docstring: omega_c = 4, omega_o = 20 gives a 23 mrad load peak (10 at the
+    # study's omega_c = 10, omega_o = 50)
+    n = int(round(ss.T_FINAL / ss.TS))
+    t = np.arange(n) * ss.TS
+    ref = ss.reference("step", t)
+    run = ss.run_loop(ss.servo_plant(), ss.adrc_step(ss.adrc_design(4.0, 20.0)), np.zeros(4),
+                      ref)
+    m = ss.metrics(t, run["angle"], run["u"], ref[:, 0])
+    assert m["peak_load_error"] == pytest.approx(0.023, abs=5e-4)

@@ -60,7 +60,7 @@ import numpy as np
 import scipy.linalg
 
 __all__ = ["ADRC", "CONTROLLERS", "FRICTION", "LOAD", "PID_N", "RATE_LIMIT", "SCENARIOS",
-           "TS", "U_MAX", "adrc_design", "adrc_step", "dobc_controller", "figures",
+           "TS", "U_MAX", "adrc_design", "adrc_step", "dobc_controller", "figures", "gamma_sweep",
            "load_torque", "markdown", "metrics", "motor_spec", "pid_step", "pid_tuning",
            "reference", "reproduce", "run_loop", "servo_plant", "study"]
 
@@ -339,6 +339,25 @@ def study(controllers: tuple[str, ...] = CONTROLLERS,
     return {"runs": runs, "metrics": mets, "pid": pid_tuning(spec.model),
             "adrc": {k: ad[k] for k in ("omega_c", "omega_o", "b0", "gains")}
             | {"L": ad["L"].ravel().tolist()}}
+
+
+def gamma_sweep(gammas: tuple[float, ...] = (1e-3, 1e-4, 1e-5), scenario: str = "step"
+                ) -> dict[float, dict[str, dict[str, Any]]]:
+    """The DOBC r = 0 and r = 1 with other cost weights gamma (the model file's is 1e-3),
+    same ESO, filter and limits, on ``scenario``: ``{gamma: {"dobc_r0": metrics, ...}}``.
+    A smaller gamma buys a stiffer loop (and more voltage) for the friction to work
+    against."""
+    import dataclasses
+
+    spec = motor_spec()
+    plant = servo_plant(spec.model)
+    out: dict[float, dict[str, dict[str, Any]]] = {}
+    for g in gammas:
+        sp = dataclasses.replace(spec, gamma=float(g))
+        runs = {c: _run(c, scenario, sp, plant) for c in ("dobc_r0", "dobc_r1")}
+        out[float(g)] = {c: metrics(r["t"], r["angle"], r["u"], r["rho"])
+                         for c, r in runs.items()}
+    return out
 
 
 LABELS = {"dobc_r0": "DOBC r = 0", "dobc_r1": "DOBC r = 1", "pid": "PID (SIMC)",
