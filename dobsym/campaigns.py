@@ -68,7 +68,7 @@ _ENGINES = ("threads", "processes", "dask")
 _TRACES = ("t", "x", "y", "u", "z")
 _SIM_KEYS = ("x0", "exogenous", "measure", "output", "x_op", "u_op", "eta_hat0", "u_prev",
              "actuator_min", "actuator_max", "bounds", "state_names", "gamma", "R", "dt",
-             "time_unit", "process_noise")
+             "time_unit", "process_noise", "reference")
 _SCENARIO_KEYS = frozenset(_SIM_KEYS) | {"noise", "params"}
 
 

@@ -388,3 +388,25 @@ def test_runs_that_fail_the_default_s_check_are_run_again_as_simulate_runs_them(
         assert "gave an error estimate" in sim.diagnostics["integrator"]
         assert {k: res.metrics[k][i] for k in sim.metrics} == dict(sim.metrics)
         np.testing.assert_array_equal(res.fan["values"][i], sim.x[:, 0])
+
+
+def test_a_tracking_controller_s_reference_reaches_every_run():
+    # the DC motor's design model as the plant, a tracking DOBC (issue 15) on the angle:
+    # simulate(reference=...) per scenario, the same runs in a campaign
+    model = dobsym.DisturbedModel(A, BU, BW, CY, CZ)
+    x, u, d = ca.SX.sym("x", 3), ca.SX.sym("u", 1), ca.SX.sym("d", 2)
+    rhs = ca.mtimes(ca.DM(A), x) + ca.mtimes(ca.DM(BU), u) + ca.mtimes(ca.DM(BW), d)
+    plant = dobsym.NonlinearPlant(ca.Function("motor", [x, u, d], [rhs]))
+    eso = ESO(model, 0)
+    ctl = dobsym.controller(dobsym.dobc(model, gamma=1.0, r=0, Ts=TS, reference=True), eso,
+                            eso.place([-40.0, -45.0, -50.0, -55.0, -60.0]).L, Ts=TS,
+                            certify=False, reference="derivatives")
+    S = [{"reference": 0.5}, {"reference": lambda t: 0.2 * t}]
+    res = campaign(plant, ctl, t_final=0.2, scenarios=S, fan="z")
+    for i, sc in enumerate(S):
+        sim = simulate(plant, ctl, t_final=0.2, **sc)
+        assert {k: res.metrics[k][i] for k in sim.metrics} == dict(sim.metrics)
+        np.testing.assert_array_equal(res.fan["values"][i], sim.z[:, 0])
+    # the reference did reach the loop: the angle moves towards it (no reference: at rest)
+    rest = simulate(plant, ctl, t_final=0.2).z[:, 0]
+    assert np.all(rest == 0.0) and res.fan["values"][0, -1] > 5e-4
