@@ -39,11 +39,14 @@ Controllers:
   model leaves the poles at 10 and 2 rad/s to the ESO as part of f; a slower omega_c with
   omega_o = 5 omega_c estimates f too slowly: at omega_c = 4 the load peak is 23 mrad).
 
-PID and ADRC are not dobsym controllers, so :func:`dobsym.simulate` cannot run them: they run in
-:func:`run_loop`, this module's own loop with simulate's plant discretization (RK4, 2 steps per
-period - what ``integrator='auto'`` chooses here - the input held over the period, the limited
-input computed from y_k at t_k). ``tests/test_servo.py`` checks that this loop reproduces
-:func:`dobsym.simulate` on a DOBC controller.
+PID and LADRC take the raw reference sample (the PID's derivative acts on the measurement, so a
+step gives no derivative kick); the DOBCs take it through their filter, as ``reference=``
+requires. PID and LADRC are not dobsym controllers, so :func:`dobsym.simulate` cannot run
+them: they run in :func:`run_loop`, this module's own loop with simulate's plant
+discretization (RK4, 2 steps per period - what ``integrator='auto'`` chooses here - the input
+held over the period, the limited input computed from y_k at t_k). ``tests/test_servo.py``
+checks that this loop reproduces :func:`dobsym.simulate` on a DOBC controller (9e-11 V,
+2e-13 rad over 4 s with the limits active).
 """
 
 from __future__ import annotations
