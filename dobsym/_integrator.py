@@ -15,7 +15,8 @@ state's error measured relative to the largest magnitude of that state over the 
   decaying mode's life. When that needs more than 100 substeps (a stiff plant) the run uses
   CVODES with ``rtol``/``atol`` instead and says so in ``result.diagnostics["integrator"]``.
 * **the check** (step doubling): after the run, a sample of the recorded periods (all of
-  them in a short run; 64 plus every 16th in a long one, evenly spaced) is integrated again
+  them in a short run; 64 plus every 16th in a long one, every 128th when the loop ran
+  compiled, since the check runs in the virtual machine; evenly spaced) is integrated again
   from the recorded loop states with 2n substeps, in one vectorised (``map``) call. With
   Richardson's factor 16/15, ``|x_n - x_2n| 16/15`` estimates each period's local error;
   scaled per state by its largest magnitude over the run and summed over all periods (the
@@ -60,7 +61,9 @@ _INTEGRATORS = ("cvodes", "rk", "auto")
 _MIN_SUBSTEPS, _MAX_SUBSTEPS = 2, 100
 _RK_SUBSTEPS = 10  # integrator="rk" without substeps (its meaning before "auto")
 _AUTO_JIT_WORK = 200_000  # steps x substeps x loop-state size from which "auto" compiles
-_CHECK_ALL, _CHECK_EVERY = 64, 16  # the step-doubling sample: 64 + every 16th period
+# the step-doubling sample: 64 + every 16th period (every 128th when the loop is compiled: the
+# check runs in the virtual machine, about 10x slower per period than the compiled loop)
+_CHECK_ALL, _CHECK_EVERY, _CHECK_EVERY_COMPILED = 64, 16, 128
 
 
 @dataclass(frozen=True)
@@ -196,23 +199,24 @@ def choose_compiler(opts: IntegratorOptions, spec: LoopSpec,
     return cc, ""
 
 
-def _check_indices(alive: np.ndarray) -> np.ndarray:
+def _check_indices(alive: np.ndarray, every: int) -> np.ndarray:
     """The periods the step-doubling check integrates again: all (short run), else 64 + every
-    16th of the alive ones, evenly spaced (always the first)."""
+    ``every``-th of the alive ones, evenly spaced (always the first)."""
     idx = np.flatnonzero(alive)
-    count = min(idx.size, _CHECK_ALL + idx.size // _CHECK_EVERY)
+    count = min(idx.size, _CHECK_ALL + idx.size // every)
     if count == idx.size:
         return idx
     return idx[np.unique(np.linspace(0, idx.size - 1, count).round().astype(int))]
 
 
 def error_estimate(spec: LoopSpec, raw: LoopRun, t_grid: np.ndarray,
-                   inputs: dict[str, np.ndarray]) -> tuple[float, int]:
+                   inputs: dict[str, np.ndarray], *,
+                   compiled: bool = False) -> tuple[float, int]:
     """The step-doubling estimate of an RK4 run's error (module docstring) and the number of
-    periods it integrated again."""
+    periods it integrated again (fewer when the run was ``compiled``)."""
     K = min(raw.quads.shape[1], raw.states.shape[1] - 1, raw.samples.shape[1])  # periods run
     alive = raw.samples[-1, :K] > 0.5
-    idx = _check_indices(alive)
+    idx = _check_indices(alive, _CHECK_EVERY_COMPILED if compiled else _CHECK_EVERY)
     if idx.size == 0:
         return 0.0, 0
     fine, _ = build_loop(dataclasses.replace(spec, substeps=2 * spec.substeps), None)
@@ -260,7 +264,7 @@ def _check(opts: IntegratorOptions, out: Outcome, t_grid: np.ndarray,
     asks for after the first run, CVODES when that is too many or after the second."""
     spec, dg = out.spec, out.diagnostics
     t0 = time.perf_counter()
-    est, count = error_estimate(spec, out.raw, t_grid, inputs)
+    est, count = error_estimate(spec, out.raw, t_grid, inputs, compiled=out.loop.compiled)
     dg.update(error_estimate=est, check_periods=count,
               check_time=dg.get("check_time", 0.0) + time.perf_counter() - t0)
     if est <= opts.rtol:

@@ -166,6 +166,17 @@ def test_check_is_a_sample_of_a_long_run(maglev_case):
     assert short.diagnostics["check_periods"] == 50  # all
 
 
+@needs_gcc
+def test_check_of_a_compiled_run_is_a_smaller_sample(maglev_case, monkeypatch):
+    # the check runs in the virtual machine: 64 + every 128th period of a compiled run
+    monkeypatch.setattr(_integrator, "_AUTO_JIT_WORK", 10)
+    ctl = controllers(maglev_case)["dobc_r2"]
+    res = dobsym.simulate(maglev_case, ctl, **MAGLEV_KW, t_final=3.2)
+    assert res.diagnostics["compiled"]
+    assert res.diagnostics["check_periods"] == 64 + 3200 // 128
+    assert res.diagnostics["error_estimate"] < TOL
+
+
 def test_explicit_methods_keep_their_meaning():
     plant, ctl = _scalar(1.0), _scalar_ctl(1.0)
     kw = {"t_final": 0.5, "x0": [1.0], "exogenous": _sine}
