@@ -1,4 +1,5 @@
-"""Wall time of the compiled closed-loop simulation (issue 5), measured in one run as ratios.
+"""Wall time of the compiled closed-loop simulation (issues 5 and 14), measured in one run as
+ratios.
 
 * the 20 s MAGLEV run (sine rail of Fig. 3.2) with the 1 kHz discrete r = 2 DOBC controller:
   20 000 steps, the loop compiled (``dobsym.simulate``; build time reported separately);
@@ -11,19 +12,25 @@
   quadratures; JIT-compiled in the same way when the compiled loop is) and the same
   ``controller.step`` Function, called from Python 20 000 times.
 
-Each dobsym configuration is reported with its integrator and tolerance: CVODES (adaptive BDF,
-rtol 1e-8, atol 1e-10, the default) and fixed-step RK4 (4 steps per 1 ms period), the latter
-in the CasADi virtual machine and JIT-compiled (``compile=True``). Times are split as reported
-by ``result.diagnostics``: building the Functions, compiling them (first call only; the
-compiled step is cached per process) and running the loop. Ratios are given for the loop
-alone and for the whole ``simulate`` call (best of 3; of 2 for the Python loop and
-python-control, which take seconds).
+Each dobsym configuration is reported with its integrator, its accuracy and its time: the
+default (``integrator="auto"``: RK4 with substeps chosen from the plant's fastest mode, 2 here,
+the step-doubling check, JIT-compiled since the run is long; first call with compilation,
+then from the cache), CVODES (adaptive BDF, rtol 1e-8, atol 1e-10, the old default) and
+fixed-step RK4 (4 steps per 1 ms period) in the CasADi virtual machine and JIT-compiled
+(``compile=True``). The accuracy is each plant state's error relative to its largest magnitude
+over the run against RK4 with 64 substeps (the measure of the default's stated accuracy).
+Times are split as reported by ``result.diagnostics``: building the Functions, compiling them
+and running the loop (for the default also the check). Ratios are given for the loop alone
+and for the whole ``simulate`` call (best of 3; of 2 for the Python loop and python-control,
+which take seconds). The compiled loops go to a fresh temporary ``DOBSYM_CACHE``.
 
 Run: ``python benchmarks/bench_simulation.py`` (python-control from the ``[bench]`` extra).
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
 
 import casadi as ca
@@ -74,17 +81,22 @@ def main() -> None:
     T, Ts = 20.0, 1e-3
     N = int(round(T / Ts))
     kw = {"exogenous": rail_sine_velocity, "bounds": {2: (0.001, 0.05)}}
-    configs = {
+    configs: dict[str, dict] = {
+        "default": {},
         "cvodes": {"integrator": "cvodes", "rtol": 1e-8, "atol": 1e-10},
         "rk4": {"integrator": "rk", "substeps": 4},
         "rk4_jit": {"integrator": "rk", "substeps": 4, "compile": True},
     }
     dobsym.simulate(case, ctl, t_final=Ts, **kw, integrator="rk")  # process warm-up
+    t_default_first, default_first = _timed(lambda: dobsym.simulate(case, ctl, t_final=T,
+                                                                    **kw))  # compiles
     t_first, first = _timed(lambda: dobsym.simulate(case, ctl, t_final=T, **kw,
                                                     **configs["rk4_jit"]))  # compiles
     t_jit = first.diagnostics["compile_time"]
-    if not first.diagnostics["compiled"]:
+    if not (first.diagnostics["compiled"] and default_first.diagnostics["compiled"]):
         raise RuntimeError("the JIT compilation failed; install gcc")
+    ref = dobsym.simulate(case, ctl, t_final=T, **kw, integrator="rk", substeps=64).x
+    scale = np.max(np.abs(ref), axis=0)
     runs = {}
     for name, cfg in configs.items():
         t_call, res = _timed(lambda cfg=cfg: dobsym.simulate(case, ctl, t_final=T, **kw, **cfg),
@@ -108,9 +120,11 @@ def main() -> None:
         return gaps
 
     py = {}
-    for name, (integ, jit) in {"cvodes": ("cvodes", False), "rk4": ("rk", False),
-                               "rk4_jit": ("rk", True)}.items():
-        F = _segment_function(case, ctl, integ, 4, jit)
+    n_default = int(runs["default"][1].diagnostics["substeps"])
+    for name, (integ, n, jit) in {"default": ("rk", n_default, True),
+                                  "cvodes": ("cvodes", 4, False), "rk4": ("rk", 4, False),
+                                  "rk4_jit": ("rk", 4, True)}.items():
+        F = _segment_function(case, ctl, integ, n, jit)
         t_py, gaps = _timed(lambda F=F: python_loop(F), repeat=2)
         py[name] = (t_py, np.max(np.abs(gaps - runs[name][1].x[:, 2])))
     dev_int = np.max(np.abs(runs["rk4"][1].x[:, 2] - runs["cvodes"][1].x[:, 2]))
@@ -145,27 +159,40 @@ def main() -> None:
         t_pc, _ = _timed(lambda: control.input_output_response(
             sys_, tgrid, 0, s0, solve_ivp_kwargs={"rtol": 1e-8, "atol": 1e-10}), repeat=2)
 
-    label = {"cvodes": "CVODES", "rk4": "RK4 (virtual machine)", "rk4_jit": "RK4 (JIT, -O2)"}
+    label = {"default": f"default (auto: RK4 x{n_default}, JIT)", "cvodes": "CVODES",
+             "rk4": "RK4 x4 (virtual machine)", "rk4_jit": "RK4 x4 (JIT, -O2)"}
     print("closed-loop simulation benchmark, MAGLEV 20 s at 1 kHz "
           f"({N} steps; one run: best of 3 for dobsym, of 2 for the others)")
-    print("  integrators: CVODES = adaptive BDF, rtol 1e-8, atol 1e-10 (dobsym default);")
+    dd = runs["default"][1].diagnostics
+    print(f"  default: {dd['integrator']}; error estimate {dd['error_estimate']:.1e} on "
+          f"{dd['check_periods']} periods ({dd['check_time']:.3f} s)")
+    print(f"  default, first call (compiles {default_first.diagnostics['compile_time']:.3f} s): "
+          f"{t_default_first:.3f} s; then {dd['jit']}")
+    print("  integrators: CVODES = adaptive BDF, rtol 1e-8, atol 1e-10 (the old default);")
     print("               RK4 = fixed step, 4 steps per 1 ms period (0.25 ms), no error control;")
     print("               python-control = scipy solve_ivp RK45, rtol 1e-8, atol 1e-10, "
           "continuous-time ESO + DOBC")
     print(f"  JIT compilation of the RK4 step (first call only, cached after): {t_jit:.3f} s")
     print(f"  RK4 vs CVODES: max gap difference {dev_int:.2e} m; JIT vs virtual machine: max "
           f"state difference {dev_jit:.2e}")
-    print(f"  {'dobsym simulate':28s} {'call':>8s} {'build':>8s} {'loop':>8s}   "
+    print(f"  {'dobsym simulate':34s} {'error':>8s} {'call':>8s} {'build':>8s} {'loop':>8s}   "
           f"{'Python loop':>11s} {'ratio loop/call':>16s}   {'python-control':>15s} ratio "
           "loop/call")
     for name, (t_call, res) in runs.items():
         dg = res.diagnostics
         t_run, t_build = dg["run_time"], dg["build_time"]
         t_py, dev = py[name]
+        err = float(np.max(np.abs(res.x - ref) / scale))
         pc = (f"{t_pc / t_run:7.1f}x /{t_pc / t_call:5.1f}x" if np.isfinite(t_pc) else "n/a")
-        print(f"  {label[name]:28s} {t_call:7.3f}s {t_build:7.3f}s {t_run:7.3f}s   "
+        print(f"  {label[name]:34s} {err:8.1e} {t_call:7.3f}s {t_build:7.3f}s {t_run:7.3f}s   "
               f"{t_py:10.3f}s {t_py / t_run:7.1f}x /{t_py / t_call:5.1f}x   "
               f"{'':>15s}{pc}   (Python loop max gap diff {dev:.1e} m)")
+    t_def, t_cv = runs["default"][0], runs["cvodes"][0]
+    t_vm = runs["rk4"][0]
+    print(f"  default vs CVODES: {t_cv / t_def:.1f}x faster per call; vs RK4 x4 in the virtual "
+          f"machine: {t_vm / t_def:.1f}x; vs the plain Python loop (CVODES): "
+          f"{py['cvodes'][0] / t_def:.1f}x; first call (compiling): "
+          f"{t_cv / t_default_first:.1f}x CVODES")
     if np.isfinite(t_pc):
         print(f"  python-control input_output_response: {t_pc:.3f} s")
     else:
@@ -178,4 +205,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with tempfile.TemporaryDirectory(prefix="dobsym_bench_cache_") as _cache:
+        os.environ["DOBSYM_CACHE"] = _cache  # a fresh cache: the first call compiles
+        main()
