@@ -37,6 +37,7 @@ from ._controller_base import (
     eso_roundoff_bound,
     gamma_k,
     limits,
+    reference_roundoff,
 )
 from ._controller_io import (
     OperatingPoint,
@@ -188,13 +189,24 @@ class Controller(SampledController):
                           u_op=None if op is None else op.u_op,
                           y_op=None if op is None else op.y_op)
 
-    def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
-                       eps: float) -> tuple[np.ndarray, np.ndarray]:
+    def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray, eps: float,
+                       ref: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """First-order round-off bound of the step along a trace (see
-        :func:`dobsym.roundoff_bound`): the ESO estimate, the law and the propagation."""
+        :func:`dobsym.roundoff_bound`): the ESO estimate, the law and the propagation; with a
+        reference input (``ref``, the trace's reference arguments) the feedforward and the
+        filter; with rate limits the rounding of ``u_prev +- rate Ts``."""
         d = self.sampled_parts("roundoff_bound")[1]
-        E, d1, eta_hat = eso_roundoff_bound(d, eta, y, u_prev, eps, v_rounded=False)
-        return self.law_roundoff(eta_hat, E + d1.max(axis=0), eps), E
+        l = self.eso.l
+        E, d1, eta_hat = eso_roundoff_bound(d, eta[:, :l], y, u_prev, eps, v_rounded=False)
+        du = self.law_roundoff(eta_hat, E + d1.max(axis=0), eps)
+        if self.rate_limit is not None:
+            du = du + 2 * eps * (np.abs(u_prev).max(axis=0) + self.rate_limit * d.Ts)
+        if self.reference is None:
+            return du, E
+        if ref is None:
+            raise ModelError("roundoff_bound: the trace's reference arguments are needed")
+        du_r, Ef = reference_roundoff(self.reference, self.K, eta_hat, eta[:, l:], ref, eps)
+        return du + du_r, np.concatenate([E, Ef])
 
 
 def controller(

@@ -515,3 +515,30 @@ def eso_roundoff_bound(d: DiscreteObserver, zeta: np.ndarray, y: np.ndarray, v: 
     d2 = gamma_k(l + p + 2, eps) * (np.abs(eta_hat) @ aPhi.T + np.abs(y) @ aGy.T)
     E = _abs_power_sum(Phi) @ (d1 @ aPhi.T + d2).max(axis=0)
     return E, d1, eta_hat
+
+
+def reference_roundoff(ref_in: ReferenceInput, K: np.ndarray, eta_hat: np.ndarray,
+                       zf: np.ndarray, ref: np.ndarray,
+                       eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Round-off of the reference path along a trace: ``(du, E_f)``, the extra bound on u
+    (the feedforward ``Kr rho_r`` and the longer sum ``K eta_hat + Kr rho_r``) and the bound on
+    the filter state (``zf_{k+1} = A zf + B ref`` propagated as the ESO's; with ``rho_r = C zf
+    + D ref``), the inputs rounded once to the working type."""
+    Kr = np.abs(ref_in.Kr)
+    f = ref_in.filter
+    nr = ref.shape[1]
+    if f is None:
+        rho, e_rho, Ef = ref, eps * np.abs(ref).max(axis=0), np.zeros(0)
+    else:
+        aA, aB, aC, aD = (np.abs(M) for M in (f.A, f.B, f.C, f.D))
+        nf = f.A.shape[0]
+        d2 = gamma_k(nf + nr + 2, eps) * (np.abs(zf) @ aA.T + np.abs(ref) @ aB.T) \
+            + eps * (np.abs(ref) @ aB.T)
+        Ef = _abs_power_sum(f.A) @ d2.max(axis=0)
+        rho = zf @ f.C.T + ref @ f.D.T
+        e_rho = aC @ Ef + (gamma_k(nf + nr + 2, eps) * (np.abs(zf) @ aC.T + np.abs(ref) @ aD.T)
+                           + eps * np.abs(ref) @ aD.T).max(axis=0)
+    n_sum = K.shape[1] + Kr.shape[1] + 2
+    du = Kr @ e_rho + gamma_k(n_sum, eps) * (np.abs(rho) @ Kr.T
+                                             + np.abs(eta_hat) @ np.abs(K).T).max(axis=0)
+    return du, Ef

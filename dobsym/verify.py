@@ -236,6 +236,9 @@ def roundoff_bound(
     ctrl = check_controller(controller, "roundoff_bound")
     check_instance("trace", trace, ClosedLoopTrace)
     eps = _UNIT_ROUNDOFF[precision] + _UNIT_ROUNDOFF["double"]
+    if ctrl.reference is not None:  # the reference path: its arguments along the trace
+        return ctrl.roundoff_bound(trace.eta, trace.y, trace.u_prev, eps,  # type: ignore[call-arg]
+                                   ref=trace.ref)
     return ctrl.roundoff_bound(trace.eta, trace.y, trace.u_prev, eps)
 
 
@@ -405,13 +408,7 @@ def verify_c(
     du = np.abs(run.u - u_op - tr.u)
     de = np.abs(run.eta - tr.eta_next)
     rel = np.concatenate([_rel(du, tr.u), _rel(de, tr.eta_next)])
-    if ctrl.reference is None:
-        bu, be = roundoff_bound(ctrl, tr, precision)
-    else:  # the round-off bound does not cover the reference feedforward (not derived)
-        if precision != "double":
-            raise ModelError("verify_c: the float round-off bound is not derived for a "
-                             "controller with a reference input; verify in double")
-        bu, be = np.full(tr.u.shape[1], np.nan), np.full(tr.eta.shape[1], np.nan)
+    bu, be = roundoff_bound(ctrl, tr, precision)
     brel = np.concatenate([_rel(np.broadcast_to(bu, tr.u.shape), tr.u),
                            _rel(np.broadcast_to(be, tr.eta_next.shape), tr.eta_next)])
     max_rel = float(rel.max())

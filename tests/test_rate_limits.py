@@ -98,6 +98,20 @@ def test_c_agrees_bit_for_bit_under_active_rate_and_magnitude_limits(limited, tm
 
 
 @needs_gcc
+@pytest.mark.parametrize("kind", ["filter", "derivatives"])
+def test_float_c_of_a_tracking_controller_within_the_roundoff_bound(kind, tmp_path):
+    # the bound covers the reference path (filter state, feedforward) and the rate clamp
+    ref = dobsym.reference_filter(1, 20.0, 1e-3) if kind == "filter" else "derivatives"
+    ctrl = motor_controller(reference=ref, rate_limit=RATE, u_min=-U_MAX, u_max=U_MAX,
+                            u_op=U_OP, y_op=Y_OP)
+    res = dobsym.verify_c(ctrl, tmp_path, name="motor", precision="float")
+    print(f"{kind}: float C vs Python {res.max_rel_diff:.3g} relative, bound {res.bound_rel:.3g}")
+    assert res.passed and res.saturated_steps > 0
+    assert res.bound_eta.size == ctrl.state_size  # the filter state too (2 for "filter")
+    assert np.all(res.bound_eta > 0)
+
+
+@needs_gcc
 def test_c_rate_limit_in_own_mode_never_exceeded(tmp_path):
     # the C step feeding back its own output: the rate limit is carried by its u_prev
     ctrl = motor_controller(rate_limit=RATE, u_max=U_MAX, u_min=-U_MAX)
