@@ -36,6 +36,7 @@ import numpy as np
 from ._controller import SampledController, controller, predictor_controller
 from ._dobc import DOBC, dobc
 from ._linalg import zoh
+from ._reference_filter import ReferenceFilter, reference_filter
 from .codegen import CPackage, generate_c
 from .design_io import MARKER, commit, prepare_output, staging, write_marker
 from .design_report import (
@@ -44,6 +45,7 @@ from .design_report import (
     report_markdown,
     report_plots,
     response_steps,
+    zero_reference,
 )
 from .design_schema import CHAINS, DesignSpec, ModelFileError
 from .errors import DesignError
@@ -219,6 +221,18 @@ def _observer_gain(spec: DesignSpec, eso: ESO, K: np.ndarray, chain: str
         raise ModelFileError(f"observer.{kind}", str(exc)) from None
 
 
+def reference_input(spec: DesignSpec) -> str | ReferenceFilter | None:
+    """The controller's ``reference=`` of the file's [reference] table: ``"derivatives"``, or
+    the filter ``dobsym.reference_filter(r, bandwidth, Ts, channels=n_rho)``; None without
+    one."""
+    ref = spec.reference
+    if ref is None:
+        return None
+    if ref["kind"] == "derivatives":
+        return "derivatives"
+    return reference_filter(spec.r, ref["bandwidth"], spec.Ts, channels=len(ref["track"]))
+
+
 def _sampled_controller(spec: DesignSpec, design: DOBC, eso: ESO, gain: Any, discrete: bool,
                         pred: DOBP | None) -> SampledController:
     # certified by _compute with the job's own message (naming the delay for a DOBP)
@@ -226,6 +240,7 @@ def _sampled_controller(spec: DesignSpec, design: DOBC, eso: ESO, gain: Any, dis
     if pred is None:
         return controller(design, eso, gain, Ts=spec.Ts, method=method, u_min=spec.u_min,
                           u_max=spec.u_max, certify=False, rate_limit=spec.rate_limit,
+                          reference=reference_input(spec),
                           x_op=spec.operating_point.get("x_op"),
                           u_op=spec.operating_point.get("u_op"),
                           y_op=spec.operating_point.get("y_op"))
@@ -241,7 +256,8 @@ def _sampled_controller(spec: DesignSpec, design: DOBC, eso: ESO, gain: Any, dis
 def _chain(spec: DesignSpec, name: str, eso: ESO, pred: DOBP | None) -> Chain:
     """Design one chain (see :class:`Chain`); DesignError / ModelFileError when it cannot."""
     m, Ts = spec.model, spec.Ts
-    design = dobc(m, spec.gamma, spec.R, r=spec.r, Ts=Ts if name == "sampled" else None)
+    design = dobc(m, spec.gamma, spec.R, r=spec.r, Ts=Ts if name == "sampled" else None,
+                  reference=spec.selection())
     gain, lmi, note = _observer_gain(spec, eso, design.K if pred is None else pred.Psi, name)
     discrete = getattr(gain, "Ts", None) is not None
     L = np.asarray(gain)
@@ -288,12 +304,14 @@ def _unstable(spec: DesignSpec, chain: Chain, other: Chain | str) -> DesignError
 
 def _cost_run(chain: Chain, spec: DesignSpec, steps: int) -> float | None:
     """The cost (2.9) of the comparison run: the design model from rest, a unit step in w1 at
-    t = 0, ``steps`` samples; sum_k (z_k'z_k + gamma u_k'R u_k) Ts. None if unstable."""
+    t = 0, the reference (if any) zero, ``steps`` samples; sum_k (z_k'z_k + gamma u_k'R u_k)
+    Ts. None if unstable."""
     if not chain.stable:
         return None
     e = np.zeros(spec.model.q)
     e[0] = 1.0
-    tr = record_trace(chain.controller, steps, disturbance=lambda t: e)
+    tr = record_trace(chain.controller, steps, disturbance=lambda t: e,
+                      reference=zero_reference(chain.controller, steps))
     z = tr.x @ spec.model.Cz.T
     R = chain.design.R
     u = np.asarray(tr.u)
@@ -412,6 +430,13 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
                       "function": res.package.function,
                       "n_instructions": res.package.n_instructions},
     }
+    if spec.reference is not None:
+        ref = spec.reference
+        out["reference"] = {"reference": "z = Cz x - Sr rho in the cost (2.9); u += sum_i "
+                                         "Kr[i] rho^(i) (dobsym._dobc_reference)",
+                            "track": list(ref["track"]), "kind": ref["kind"],
+                            "bandwidth": ref["bandwidth"], "Sr": des.Sr, "Kr": list(des.Kr),
+                            "c_reference_size": ctrl.reference_size}
     if res.observer_lmi is not None:
         lm = res.observer_lmi
         out["observer"]["lmi"] = {"reference": "Lemma 3.4.1, (3.20a)-(3.20c)" + (

@@ -36,7 +36,8 @@ if TYPE_CHECKING:
     from .design_job import Chain, DesignResult
 
 __all__ = ["ASSUMPTION", "OrderComparison", "chains_report", "order_comparison", "order_figure",
-           "order_report", "report_markdown", "report_plots", "response_steps"]
+           "order_report", "reference_report", "reference_step", "report_markdown",
+           "report_plots", "response_steps", "zero_reference"]
 
 #: The assumption behind r, as the report and the DOBC docs state it.
 ASSUMPTION = (
@@ -150,6 +151,23 @@ def _constant(e: np.ndarray) -> Callable[[float], np.ndarray]:
     return lambda t: e
 
 
+def zero_reference(ctrl: SampledController, steps: int) -> np.ndarray | None:
+    """The reference argument rho = 0 over ``steps`` samples for a controller with a reference
+    input (None without one): the disturbance runs of the report are regulation runs."""
+    nr = ctrl.reference_size
+    return None if nr == 0 else np.zeros((steps, nr))
+
+
+def reference_step(ctrl: SampledController, channel: int, steps: int) -> Any:
+    """The design model from rest, no disturbance, a unit step at t = 0 in the reference
+    channel ``channel`` (rho_channel = 1; "derivatives": the derivatives stay 0):
+    the :class:`~dobsym.verify.ClosedLoopTrace` of :func:`~dobsym.verify.record_trace`."""
+    ref = np.zeros((steps, ctrl.reference_size))
+    ref[:, channel] = 1.0
+    q = ctrl.model.q
+    return record_trace(ctrl, steps, disturbance=_constant(np.zeros(q)), reference=ref)
+
+
 def response_steps(Ts: float, sampled_eigs: np.ndarray) -> int:
     """Samples of the response plots and of the chains' comparison run: 10 time constants of
     the slowest sampled mode (50 to 4000)."""
@@ -176,7 +194,7 @@ def _response_figure(res: DesignResult, path: Path) -> Path:
     for j in range(q_shown):
         e = np.zeros(m.q)
         e[j] = 1.0
-        tr = record_trace(ctrl, N, disturbance=_constant(e))
+        tr = record_trace(ctrl, N, disturbance=_constant(e), reference=zero_reference(ctrl, N))
         z = tr.x @ m.Cz.T
         for i in range(z.shape[1]):
             axes[0, j].plot(tr.t, z[:, i], label=f"z{i + 1}")
@@ -252,7 +270,8 @@ def _chains_figure(res: DesignResult, path: Path) -> Path:
     for name, c in res.chains.items():
         if isinstance(c, str) or not c.stable:
             continue
-        tr = record_trace(c.controller, res.cost_steps, disturbance=_constant(e))
+        tr = record_trace(c.controller, res.cost_steps, disturbance=_constant(e),
+                          reference=zero_reference(c.controller, res.cost_steps))
         ls = "-" if name == spec.chain else "--"
         lab = f"{name}{' (shipped)' if name == spec.chain else ''}: cost {c.cost:.6g}"
         a1.plot(tr.t, np.linalg.norm(tr.x @ m.Cz.T, axis=1), ls, label=lab)
@@ -267,13 +286,16 @@ def _chains_figure(res: DesignResult, path: Path) -> Path:
 
 def report_plots(res: DesignResult, folder: Path) -> list[Path]:
     """The figures of the report, written to ``folder``: ``response.png``, ``poles.png``,
-    ``chains.png`` and (with a disturbance feedforward) ``r_choice.png``."""
+    ``chains.png``, (a tracking design) ``reference.png`` and (with a disturbance
+    feedforward) ``r_choice.png``."""
     import matplotlib
 
     matplotlib.use("Agg")
     out = [_response_figure(res, folder / "response.png"),
            _pole_figure(res, folder / "poles.png"),
            _chains_figure(res, folder / "chains.png")]
+    if res.spec.reference is not None:
+        out.append(_reference_figure(res, folder / "reference.png"))
     if res.orders is not None:
         out.append(order_figure(res.orders, folder / "r_choice.png",
                                 title=f"{res.spec.name}: the choice of r (design model)"))
@@ -373,6 +395,7 @@ def report_markdown(res: DesignResult) -> str:
         *ctrl.describe().notes,
         *chains_report(res),
         *order_report(res.orders, spec.r),
+        *reference_report(res),
         "## Responses",
         "",
         "![disturbance step response](response.png)",
@@ -399,6 +422,72 @@ def report_markdown(res: DesignResult) -> str:
                      f"{v.tolerance_rel:.3g}), {'passed' if v.passed else 'FAILED'}.")
     lines.append("")
     return "\n".join(lines)
+
+
+def _reference_runs(res: DesignResult) -> list[tuple[int, Any]]:
+    """(z index, reference-step trace) for the first 4 tracked channels."""
+    ref = res.spec.reference
+    if ref is None:
+        return []
+    N = response_steps(res.spec.Ts, res.sampled_eigs)
+    return [(int(i), reference_step(res.controller, j, N))
+            for j, i in enumerate(ref["track"][:4])]
+
+
+def _reference_figure(res: DesignResult, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    runs = _reference_runs(res)
+    m = res.spec.model
+    fig, axes = plt.subplots(2, len(runs), figsize=(4.2 * len(runs), 6), squeeze=False,
+                             sharex=True)
+    for j, (i, tr) in enumerate(runs):
+        z = tr.x @ m.Cz.T
+        for k in range(z.shape[1]):
+            axes[0, j].plot(tr.t, z[:, k], label=f"z{k + 1}")
+        axes[0, j].axhline(1.0, color="k", lw=0.6, ls=":", label="rho")
+        for k in range(m.m):
+            axes[1, j].step(tr.t, tr.u[:, k], where="post", label=f"u{k + 1}")
+        axes[0, j].set_title(f"unit reference step, z{i + 1} tracks")
+        axes[0, j].set_ylabel("z = Cz x (model units)")
+        axes[1, j].set_ylabel("u (model units)")
+        axes[1, j].set_xlabel("t (time unit of A)")
+        for ax in axes[:, j]:
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=8)
+    fig.suptitle(f"{res.spec.name}: reference step response (design model (2.8), w = 0, "
+                 f"{res.spec.reference['kind']})")  # type: ignore[index]
+    return _save(fig, (), path)
+
+
+def reference_report(res: DesignResult) -> list[str]:
+    """The report section on the reference input of a tracking design (Markdown lines; none
+    without a [reference] table): the gains Kr, the C step's reference argument, and a unit
+    reference step on the design model (peak, overshoot, error at the end of the run)."""
+    ref = res.spec.reference
+    if ref is None:
+        return []
+    des, r = res.design, res.spec.r
+    nr = len(ref["track"])
+    what = (f"the samples rho_k ({nr} per step), filtered by "
+            f"dobsym.reference_filter({r}, {ref['bandwidth']:g}, Ts) (lag (r + 1) / bandwidth "
+            f"= {(r + 1) / ref['bandwidth']:.4g} behind a ramp)" if ref["kind"] == "filter"
+            else f"[rho; rho'; ...; rho^({r})] ({(r + 1) * nr} per step), supplied by "
+            "the caller")
+    lines = ["## Reference tracking", "",
+             f"The cost (2.9) weighs z = Cz x - Sr rho, tracked entries of z: "
+             f"{', '.join(f'z{i + 1}' for i in ref['track'])}; the law adds the feedforward "
+             f"sum_i Kr[i] rho^(i) (dobsym._dobc_reference). The C step takes {what}.", "",
+             "| gain | value |", "| --- | --- |"]
+    lines += [f"| K_r,{i} | {_fmt(k)} |" for i, k in enumerate(des.Kr)]
+    lines += ["", "Unit reference step at t = 0 on the design model (w = 0, from rest):", "",
+              "| tracked | peak z | overshoot | abs(z - rho) at the end |",
+              "| --- | --- | --- | --- |"]
+    for i, tr in _reference_runs(res):
+        z = (tr.x @ res.spec.model.Cz.T)[:, i]
+        lines.append(f"| z{i + 1} | {np.max(z):.6g} | {max(np.max(z) - 1.0, 0.0):.4g} | "
+                     f"{abs(z[-1] - 1.0):.3g} |")
+    return [*lines, "", "![reference step response](reference.png)", ""]
 
 
 def _save(fig: Any, axes: Any, path: Path) -> Path:

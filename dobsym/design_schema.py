@@ -46,6 +46,12 @@ A model file is TOML (Python >= 3.11: ``tomllib``; 3.10 needs the ``tomli`` pack
     [operating_point]                    # optional: the C works in absolute units
     x_op = [0.0, 0.0, 0.015]             # n; u_op (m), y_op (p, default Cy x_op)
 
+    [reference]                          # optional: a tracking design, z = Cz x - Sr rho
+    track = [0]                          # the z entries that track rho (0-based; default all)
+    kind = "filter"                      # the C step takes rho_k, filtered (order design.r,
+    bandwidth = 20.0                     # rad per time unit, < pi / Ts), or "derivatives":
+                                         # it takes [rho; rho'; ...; rho^(r)] (no bandwidth)
+
     [codegen]                            # optional
     precision = "double"                 # or "float"
 
@@ -71,7 +77,9 @@ the file must be a regular file of at most ``MAX_FILE_BYTES`` = 1 MB of UTF-8 te
 that much is read), arrays at most 2-D (a matrix is an array of rows); n, m, q, p and the rows
 of Cz at most ``MAX_DIM`` = 200, ``design.r`` at most ``MAX_R`` = 10, the ESO order
 l = n + (r+1) q at most ``MAX_ORDER`` = 200 and the delay line (h / Ts) m, the delayed inputs
-the controller carries, at most ``MAX_DELAY_INPUTS`` = 2000.
+the controller carries, at most ``MAX_DELAY_INPUTS`` = 2000. ``[reference]``: ``track`` distinct
+indices of z (n_rho <= n_z), ``reference.bandwidth`` below pi / Ts, ``reference.order`` =
+``design.r``, and no ``[reference]`` with ``model.delay > 0``.
 
 Input delay (``model.delay = h > 0``): the controller (:mod:`dobsym.design_job`) is the
 sampled ESO (5.14a), fed u(t - h), + DOBP (5.14b)/(5.16) with horizon Dt = h (Thm 5.2.1,
@@ -106,7 +114,8 @@ from .errors import ModelError
 from .model import DisturbedModel
 
 __all__ = ["CHAINS", "LAWS", "MAX_DELAY_INPUTS", "MAX_DIM", "MAX_FILE_BYTES", "MAX_ORDER",
-           "MAX_R", "DesignSpec", "ModelFileError", "load_design_file", "parse_design"]
+           "MAX_R", "REFERENCE_KINDS", "DesignSpec", "ModelFileError", "load_design_file",
+           "parse_design"]
 
 #: Largest model file read (bytes); at most this much + 1 is read.
 MAX_FILE_BYTES = 1_000_000
@@ -121,6 +130,9 @@ MAX_DELAY_INPUTS = 2000
 
 #: The laws of a delayed model (``design.law``): the DOBC gain on the prediction, or Kx only.
 LAWS = ("dobc", "state")
+#: The reference inputs of a tracking design (``reference.kind``): the C step takes the sample
+#: rho_k, filtered by ``dobsym.reference_filter``, or the stacked [rho; ...; rho^(r)] itself.
+REFERENCE_KINDS = ("filter", "derivatives")
 #: The design chains (``sampling.design``): the sampled-data DOBC (``dobc(..., Ts=)``) with a
 #: discrete-time ESO where the observer specification has one, or Thm 3.3.1 with the
 #: continuous-time ESO (3.17a), discretized.
@@ -128,13 +140,14 @@ CHAINS = ("sampled", "continuous")
 
 _KEYS: dict[str, tuple[set[str], set[str]]] = {  # section -> (required, optional)
     "": (set(), {"name", "description", "model", "design", "observer", "sampling",
-                 "saturation", "codegen", "operating_point"}),
+                 "saturation", "codegen", "operating_point", "reference"}),
     "model": ({"A", "Bu", "Bw"}, {"Cy", "Cz", "delay"}),
     "design": ({"gamma"}, {"R", "r", "law"}),
     "observer": (set(), {"L", "poles", "bandwidth", "structure", "region", "delta", "kalman"}),
     "sampling": ({"Ts"}, {"method", "design"}),
     "saturation": (set(), {"u_min", "u_max", "rate_limit"}),
     "operating_point": (set(), {"x_op", "u_op", "y_op"}),
+    "reference": (set(), {"track", "kind", "bandwidth", "order"}),
     "codegen": (set(), {"precision", "name"}),
 }
 _REQUIRED_SECTIONS = ("model", "design", "observer", "sampling")
@@ -170,6 +183,16 @@ class DesignSpec:
     chain: str = "sampled"
     rate_limit: np.ndarray | None = None
     operating_point: Mapping[str, np.ndarray] = field(default_factory=dict)
+    #: The [reference] table of a tracking design, or None: ``track`` (the z indices that
+    #: track rho, 0-based), ``kind`` (REFERENCE_KINDS), ``bandwidth`` (kind "filter"; else
+    #: None).
+    reference: Mapping[str, Any] | None = None
+
+    def selection(self) -> np.ndarray | None:
+        """The selection matrix Sr (n_z, n_rho) of z = Cz x - Sr rho (None: no tracking)."""
+        if self.reference is None:
+            return None
+        return np.eye(self.model.Cz.shape[0])[:, list(self.reference["track"])]
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -340,6 +363,7 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
                                  f"limit of {MAX_DELAY_INPUTS}")
     lims = _saturation(sec["saturation"], model)
     op = _operating_point(sec["operating_point"], model)
+    ref = (_reference(sec["reference"], model, r, Ts) if "reference" in top else None)
     cg = sec["codegen"]
     precision = cast(Precision, _choice("codegen.precision", cg.get("precision", "double"),
                                         ("double", "float")))
@@ -352,7 +376,8 @@ def parse_design(data: Mapping[str, Any], *, source: str = "<dict>", name: str =
                       observer=observer, Ts=float(Ts), method=method, u_min=lims.get("u_min"),
                       u_max=lims.get("u_max"), precision=precision,
                       description=str(top.get("description", "")), text=text, law=law,
-                      chain=chain, rate_limit=lims.get("rate_limit"), operating_point=op)
+                      chain=chain, rate_limit=lims.get("rate_limit"), operating_point=op,
+                      reference=ref)
 
 
 def _model(mdl: Mapping[str, Any]) -> tuple[DisturbedModel, float]:
@@ -455,6 +480,45 @@ def _operating_point(op: Mapping[str, Any], model: DisturbedModel) -> dict[str, 
                                      f"entries; got shape {arr.shape}")
             out[k] = arr
     return out
+
+
+def _reference(ref: Mapping[str, Any], model: DisturbedModel, r: int,
+               Ts: float) -> dict[str, Any]:
+    """The [reference] table: ``track`` (distinct 0-based indices of z, default all), ``kind``
+    ("filter": ``bandwidth`` > 0 below pi / Ts required, ``order`` = design.r; or
+    "derivatives"); only for a model without input delay."""
+    if model.delay > 0:
+        raise ModelFileError("reference", "only for a model without input delay (model.delay "
+                             "= 0): the predictor controller has no reference input")
+    nz = model.Cz.shape[0]
+    track = ref.get("track", list(range(nz)))
+    if (not isinstance(track, list) or not track
+            or any(isinstance(i, bool) or not isinstance(i, int) for i in track)):
+        raise ModelFileError("reference.track", f"must be a non-empty array of integer indices "
+                             f"of z (0 ... {nz - 1}); got {track!r:.60}")
+    if any(not 0 <= i < nz for i in track) or len(set(track)) != len(track):
+        raise ModelFileError("reference.track", f"must be distinct indices of z in 0 ... "
+                             f"{nz - 1} (n_z = {nz}, the rows of model.Cz); got {track!r:.60}")
+    kind = _choice("reference.kind", ref.get("kind", "filter"), REFERENCE_KINDS)
+    bandwidth = None
+    if kind == "derivatives":
+        for k in ("bandwidth", "order"):
+            if k in ref:
+                raise ModelFileError(f"reference.{k}", 'only applies with kind = "filter"')
+    else:
+        if "bandwidth" not in ref:
+            raise ModelFileError("reference.bandwidth", 'missing required key (kind = "filter"'
+                                 ", the default)")
+        bandwidth = _number("reference.bandwidth", ref["bandwidth"], positive=True)
+        if bandwidth * Ts >= math.pi:
+            raise ModelFileError("reference.bandwidth", f"must be below pi / sampling.Ts = "
+                                 f"{math.pi / Ts:.6g}; got {bandwidth!r}")
+        order = int(_number("reference.order", ref.get("order", r), integer=True))
+        if order != r:
+            raise ModelFileError("reference.order", f"must be design.r = {r} (the feedforward "
+                                 f"takes rho, ..., rho^(r)); got {order}")
+    return {"track": tuple(track), "kind": kind,
+            "bandwidth": None if bandwidth is None else float(bandwidth)}
 
 
 def load_design_file(path: str | os.PathLike[str]) -> DesignSpec:

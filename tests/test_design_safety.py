@@ -27,7 +27,8 @@ from dobsym.design_io import MARKER
 
 ROOT = Path(__file__).resolve().parents[1]
 CODEGEN = ROOT / "codegen"
-EXAMPLES = ("dc_motor", "delayed_oscillator", "glucose", "maglev", "maglev_poles")
+EXAMPLES = ("dc_motor", "dc_motor_servo", "delayed_oscillator", "glucose", "maglev",
+            "maglev_poles")
 
 TINY = """name = "tiny"
 [model]
@@ -357,8 +358,8 @@ def test_list_examples_and_help_point_to_the_format(capsys):
     assert exc.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "codegen/FORMAT.md" in text and "--example NAME" in text
-    assert "Shipped examples (--example NAME): dc_motor, delayed_oscillator, glucose, " \
-           "maglev, maglev_poles." in text
+    assert "Shipped examples (--example NAME): dc_motor, dc_motor_servo, delayed_oscillator, " \
+           "glucose, maglev, maglev_poles." in text
 
 
 def test_example_designs_a_shipped_example(tmp_path, capsys):
