@@ -10,6 +10,12 @@
   K = [Kx, Kv Phi] to [x_hat; w_hat_r](t_k + h), the disturbance estimate carried h ahead by
   the ESO's model (3.18); ``"state"`` applies Kx only (the FSA form (5.19)); an
   ``observer.region`` is then Lemma 3.4.1 with K = Psi(Dt) = [Phi(Dt), Gamma_w(Dt)];
+- for a ``[reference]`` table, designs the tracking DOBC (``dobc(..., reference=Sr)``, z = Cz x -
+  Sr rho, the feedforward gains Kr of :mod:`dobsym._dobc_reference`) and gives the controller
+  (and so the C step, ``<name>_step(s, y, ref, u)``) the reference input: the samples rho_k
+  through ``dobsym.reference_filter(r, bandwidth, Ts)``, or [rho; ...; rho^(r)] ("derivatives");
+  the disturbance, cost and response runs of the report keep rho = 0, a separate section
+  shows a unit reference step;
 - certifies the sampled loop of the design model with the controller step
   (``controller.sampled_loop()``, limits inactive) and refuses a loop of spectral radius >= 1;
 - writes ``design.json``, ``report.md`` with its plots and the C package ``c/`` (optionally

@@ -286,3 +286,26 @@ def test_format_md_documents_the_reference_keys():
     for key in ("track", "kind", "bandwidth", "order"):
         assert f"| `{key}` |" in fmt, key
     assert "pi / Ts" in fmt and "dc_motor_servo" in fmt
+
+
+def test_track_selects_entries_of_z(tmp_path):
+    """Cz = [angle; speed], track = [0]: the angle only: Sr = [[1], [0]] (n_rho = 1), the
+    speed stays a regulated output; the C takes one reference number, and a unit step of it
+    settles the angle at 1 and the speed at 0 (the design model is type 1 in the angle)."""
+    from dobsym.design_job import run_design
+
+    data = _servo_data()
+    data["model"]["Cz"] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    spec = parse_design(data, source=str(tmp_path / "two.toml"), name="two")
+    assert spec.selection().tolist() == [[1.0], [0.0]]
+    res = run_design(spec, tmp_path / "out")
+    assert res.design.Sr.tolist() == [[1.0], [0.0]] and res.controller.reference_size == 1
+    assert res.package.nr == 1
+    from dobsym.design_report import reference_step
+
+    tr = reference_step(res.controller, 0, 30000)  # 30 s: the slowest mode is |z| = 0.99904
+    z = tr.x @ spec.model.Cz.T
+    assert abs(z[-1, 0] - 1.0) <= 1e-6 and abs(z[-1, 1]) <= 1e-6
+    data["reference"]["track"] = [2]
+    with pytest.raises(dobsym.ModelError, match=r"reference.track: .* in 0 \.\.\. 1 \(n_z = 2"):
+        parse_design(data)
