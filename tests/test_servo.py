@@ -194,3 +194,22 @@ def test_a_slower_ladrc_estimates_the_load_too_slowly():
                       ref)
     m = ss.metrics(t, run["angle"], run["u"], ref[:, 0])
     assert m["peak_load_error"] == pytest.approx(0.023, abs=5e-4)
+
+
+def test_the_c_package_from_the_model_file_runs_the_servo_loop(tmp_path):
+    # dobsym design of codegen/dc_motor_servo.toml ([reference] filter, [saturation] with the
+    # study's 12 V and 200 V/s, absolute units around 0.5 rad): the same design as the study's
+    # DOBC r = 1, and its C step, fed the study's friction-motor run (load step, limits
+    # active) in absolute units, gives that run's voltages
+    res = ss.c_package(tmp_path / "servo-design")
+    mine = ss.dobc_controller(1)
+    for a, b in zip(res.design.Kr, mine.design.Kr, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(res.design.K, mine.design.K)
+    assert res.package.nr == 1
+    run = ss.c_replay(res, "step")
+    u = run["u_python"]
+    assert np.sum(np.abs(u) >= ss.U_MAX - 1e-12) > 100  # the magnitude limit was active
+    err = np.max(np.abs(run["u_c"] - u))
+    print(f"C vs simulate's controller: max |du| = {err:.3g} V")
+    assert err <= 1e-9  # measured 5.0e-11 V (absolute units: 0.5 rad offsets, ESO gains)

@@ -63,9 +63,9 @@ import numpy as np
 import scipy.linalg
 
 __all__ = ["ADRC", "CONTROLLERS", "FRICTION", "LOAD", "PID_N", "RATE_LIMIT", "SCENARIOS",
-           "TS", "U_MAX", "adrc_design", "adrc_step", "dobc_controller", "figures", "gamma_sweep",
-           "load_torque", "markdown", "metrics", "motor_spec", "pid_step", "pid_tuning",
-           "reference", "reproduce", "run_loop", "servo_plant", "study"]
+           "TS", "U_MAX", "adrc_design", "adrc_step", "c_package", "c_replay", "dobc_controller",
+           "figures", "gamma_sweep", "load_torque", "markdown", "metrics", "motor_spec", "pid_step",
+           "pid_tuning", "reference", "reproduce", "run_loop", "servo_plant", "study"]
 
 TS = 1e-3  #: sample time (s)
 U_MAX = 12.0  #: |u| limit (V)
@@ -83,8 +83,9 @@ FILTER_BANDWIDTH = 20.0  #: the DOBC's reference filter (rad/s)
 SETTLE_BAND, LOAD_BAND = 0.02, 2e-3  #: settling bands: 2 % of the step, 2 mrad after the load
 
 
-def motor_spec() -> Any:
-    """The DC motor model file ``dc_motor.toml`` shipped as ``dobsym.model_files``, read.
+def motor_spec(name: str = "dc_motor") -> Any:
+    """A shipped model file (``dobsym.model_files``: ``dc_motor.toml``, or
+    ``dc_motor_servo.toml``, its tracking version with this study's limits), read.
 
     Examples
     --------
@@ -95,10 +96,10 @@ def motor_spec() -> Any:
     from ..design_schema import load_design_file
 
     try:
-        with resources.as_file(resources.files("dobsym.model_files") / "dc_motor.toml") as p:
+        with resources.as_file(resources.files("dobsym.model_files") / f"{name}.toml") as p:
             return load_design_file(p)
     except ModuleNotFoundError:  # a checkout not (re)installed: the source tree's codegen/
-        return load_design_file(Path(__file__).resolve().parents[2] / "codegen" / "dc_motor.toml")
+        return load_design_file(Path(__file__).resolve().parents[2] / "codegen" / f"{name}.toml")
 
 
 def servo_plant(model: Any = None, *, friction: float = FRICTION) -> Any:
@@ -312,7 +313,8 @@ def metrics(t: np.ndarray, angle: np.ndarray, u: np.ndarray, rho: np.ndarray) ->
             "at_rate": float(np.mean(du >= RATE_LIMIT * TS * (1 - 1e-9)))}
 
 
-def _run(name: str, scenario: str, spec: Any, plant: Any) -> dict[str, np.ndarray]:
+def _run(name: str, scenario: str, spec: Any, plant: Any, *, full: bool = False
+         ) -> dict[str, np.ndarray]:
     from .._simulate import simulate
 
     n = int(round(T_FINAL / TS))
@@ -323,7 +325,8 @@ def _run(name: str, scenario: str, spec: Any, plant: Any) -> dict[str, np.ndarra
         res = simulate(plant, ctrl, t_final=T_FINAL, exogenous=load_torque(),
                        reference=lambda tt: float(reference(scenario, tt)[0, 0]),
                        integrator="rk", substeps=SUBSTEPS)
-        return {"t": res.t[:n], "angle": res.z[:n, 0], "u": res.u[:n, 0], "rho": ref[:, 0]}
+        out = {"t": res.t[:n], "angle": res.z[:n, 0], "u": res.u[:n, 0], "rho": ref[:, 0]}
+        return out | ({"y": res.y[:n]} if full else {})
     step = pid_step(pid_tuning(spec.model)) if name == "pid" else adrc_step(adrc_design())
     out = run_loop(plant, step, np.zeros(step.numel_in(0)), ref)
     return {"t": t, "angle": out["angle"], "u": out["u"], "rho": ref[:, 0]}
@@ -361,6 +364,34 @@ def gamma_sweep(gammas: tuple[float, ...] = (1e-3, 1e-4, 1e-5), scenario: str = 
         out[float(g)] = {c: metrics(r["t"], r["angle"], r["u"], r["rho"])
                          for c, r in runs.items()}
     return out
+
+
+def c_package(out_dir: Path) -> Any:
+    """``dobsym design`` of the shipped ``dc_motor_servo.toml`` (the motor, r = 1, the 20 rad/s
+    reference filter, 12 V, 200 V/s, C in absolute units around angle = 0.5 rad) into
+    ``out_dir``: the :class:`~dobsym.design_job.DesignResult` (``.package`` the C package)."""
+    from ..design_job import run_design
+
+    return run_design(motor_spec("dc_motor_servo"), out_dir)
+
+
+def c_replay(result: Any, scenario: str = "step") -> dict[str, np.ndarray]:
+    """The C step of :func:`c_package` on the study's DOBC r = 1 run of ``scenario`` (the
+    friction motor under the load step, :func:`dobsym.simulate`): fed the run's measured y and
+    reference in absolute units, and the run's previous input (``set_applied_input``), it
+    should give the run's u.
+    Returns ``u_python``, ``u_c`` and the run's t."""
+    from ..verify import run_c
+
+    run = _run("dobc_r1", scenario, motor_spec(), servo_plant(), full=True)
+    spec = result.spec
+    x_op = np.asarray(spec.operating_point["x_op"], dtype=float)
+    y_op = np.asarray(spec.model.Cy, dtype=float) @ x_op
+    ref_op = x_op[0]  # Sr ref_op = Cz x_op with Sr = [1]
+    u_prev = np.concatenate([[0.0], run["u"][:-1]])[:, None]  # applied before step k (u_op = 0)
+    c = run_c(result.package, run["y"] + y_op, u_applied=u_prev,
+              ref=(run["rho"] + ref_op)[:, None])
+    return {"t": run["t"], "u_python": run["u"], "u_c": np.asarray(c.u).reshape(-1)}
 
 
 LABELS = {"dobc_r0": "DOBC r = 0", "dobc_r1": "DOBC r = 1", "pid": "PID (SIMC)",
