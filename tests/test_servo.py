@@ -12,6 +12,7 @@ The claims asserted on the study's numbers are those of the notebook and the fin
 from __future__ import annotations
 
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -196,6 +197,8 @@ def test_a_slower_ladrc_estimates_the_load_too_slowly():
     assert m["peak_load_error"] == pytest.approx(0.023, abs=5e-4)
 
 
+@pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
+                    reason="needs gcc and make")
 def test_the_c_package_from_the_model_file_runs_the_servo_loop(tmp_path):
     # dobsym design of codegen/dc_motor_servo.toml ([reference] filter, [saturation] with the
     # study's 12 V and 200 V/s, absolute units around 0.5 rad): the same design as the study's
