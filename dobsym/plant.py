@@ -36,6 +36,7 @@ import numpy as np
 
 from ._validation import as_vector, check_finite, check_instance
 from .errors import ArgumentTypeError, ModelError
+from .model import DisturbedModel
 
 __all__ = ["NonlinearPlant", "symbolic_map"]
 
@@ -101,6 +102,33 @@ class NonlinearPlant:
     delay: float | None = None
     state_names: tuple[str, ...] | None = None
     params: Mapping[str, float] | None = None
+
+    @classmethod
+    def from_model(cls, model: DisturbedModel, *, name: str = "design_model") -> NonlinearPlant:
+        """The disturbed model (2.7)/(2.8) itself as the plant to simulate.
+
+        ``x' = A x + Bu u(t - h) + Bw d``, ``y = Cy x``, ``z = Cz x`` with the model's input
+        delay ``h``, in deviation coordinates (operating point zero), ``d`` the disturbance:
+        the "design model" of a verification, e.g. ``simulate(NonlinearPlant.from_model(
+        model), ctrl, exogenous=w)`` when no nonlinear plant is given.
+
+        Examples
+        --------
+        >>> import dobsym
+        >>> G = dobsym.DisturbedModel([[0, 1], [0, 0]], [0, 1], [[0], [1]], [1, 0])
+        >>> plant = NonlinearPlant.from_model(G)
+        >>> plant.nx, plant.m, plant.nd, float(plant.rhs([1, 2], [3], [4])[1])
+        (2, 1, 1, 7.0)
+        """
+        check_instance("model", model, DisturbedModel)
+        x, u, d = (ca.SX.sym("x", model.n), ca.SX.sym("u", model.m),
+                   ca.SX.sym("d", model.q))
+        rhs = ca.mtimes(ca.DM(model.A), x) + ca.mtimes(ca.DM(model.Bu), u) \
+            + ca.mtimes(ca.DM(model.Bw), d)
+        return cls(ca.Function(name, [x, u, d], [rhs], ["x", "u", "d"], ["xdot"]),
+                   measure=ca.Function("y", [x], [ca.mtimes(ca.DM(model.Cy), x)]),
+                   output=ca.Function("z", [x], [ca.mtimes(ca.DM(model.Cz), x)]),
+                   delay=float(model.delay) if model.delay else None)
 
     @classmethod
     def from_nlsys(cls, sys: Any, **kw: Any) -> NonlinearPlant:

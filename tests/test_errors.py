@@ -288,6 +288,8 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
         measured_outputs=[5]), "measured_outputs"),
     "to_statespace delay": (lambda e: dobsym.to_statespace(e["delayed"]), "delay"),
     "plant_from_nlsys kind": (lambda e: dobsym.plant_from_nlsys(e["plant"]), "sys"),
+    "NonlinearPlant.from_model kind": (lambda e: dobsym.NonlinearPlant.from_model(e["plant"]),
+                                       "model"),
     "controller_statespace option": (lambda e: dobsym.controller_statespace(
         e["ctrl"], continuous=True), "continuous"),
     "controller_iosystem kind": (lambda e: dobsym.controller_iosystem("ctrl"), "controller"),

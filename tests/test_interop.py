@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -43,10 +42,7 @@ def dc_motor_controller(limit: float | None = None) -> dobsym.Controller:
 
 def linear_plant(model: DisturbedModel) -> dobsym.NonlinearPlant:
     """x' = A x + Bu u + Bw d: the design model as the plant, d the disturbance."""
-    x, u, d = ca.SX.sym("x", model.n), ca.SX.sym("u", model.m), ca.SX.sym("d", model.q)
-    xdot = ca.mtimes(ca.DM(model.A), x) + ca.mtimes(ca.DM(model.Bu), u) \
-        + ca.mtimes(ca.DM(model.Bw), d)
-    return dobsym.NonlinearPlant(ca.Function("linear", [x, u, d], [xdot]))
+    return dobsym.NonlinearPlant.from_model(model)
 
 
 def random_statespace(seed: int = 3):

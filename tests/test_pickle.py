@@ -38,10 +38,7 @@ def _identical(a, b):
 
 def _linear_plant(model):
     """The design model as a NonlinearPlant x' = A x + Bu u + Bw d (no parameters)."""
-    x, u, d = ca.SX.sym("x", model.n), ca.SX.sym("u", model.m), ca.SX.sym("d", model.q)
-    rhs = ca.mtimes(ca.DM(model.A), x) + ca.mtimes(ca.DM(model.Bu), u) \
-        + ca.mtimes(ca.DM(model.Bw), d)
-    return dobsym.NonlinearPlant(ca.Function("lin", [x, u, d], [rhs]))
+    return dobsym.NonlinearPlant.from_model(model)
 
 
 def test_disturbed_model_round_trip_is_equal_and_stays_immutable():
