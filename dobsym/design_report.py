@@ -455,8 +455,8 @@ def _reference_figure(res: DesignResult, path: Path) -> Path:
         for ax in axes[:, j]:
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=8)
-    fig.suptitle(f"{res.spec.name}: reference step response (design model (2.8), w = 0, "
-                 f"{res.spec.reference['kind']})")  # type: ignore[index]
+    fig.suptitle(f"{res.spec.name}: reference step response\n(design model (2.8), w = 0, "
+                 f"reference {res.spec.reference['kind']})")  # type: ignore[index]
     return _save(fig, (), path)
 
 
