@@ -31,6 +31,10 @@ from .errors import DesignError, ModelError
 __all__ = ["ControllerRuntime"]
 
 
+def _count(n: int) -> str:
+    return "1 finite number" if n == 1 else f"{n} finite numbers"
+
+
 def _affine(ctrl: SampledController) -> np.ndarray:
     """[J_eta, J_y, J_u, J_ref, c] of (eta_next, u_raw) of the boundary step (absolute units)."""
     step = ctrl.boundary_step()
@@ -175,8 +179,12 @@ class ControllerRuntime:
     def step(self, y: Any, ref: Any = None) -> list[float]:
         """One sample: absolute measurement ``y`` (p numbers) and reference ``ref`` (None: the
         last one) in, the absolute input u_k (a list of m floats, limits applied) out; the
-        state advances. ModelError for a y or ref of the wrong size or not finite (the state
+        state advances. A scalar ``y`` or ``ref`` stands for one number. ModelError for a y or ref of the wrong size or not finite (the state
         is then unchanged, as the C step keeps its state)."""
+        if not hasattr(y, "__len__"):  # a scalar: one measured output
+            y = (y,)
+        if ref is not None and not hasattr(ref, "__len__"):  # one reference channel
+            ref = (ref,)
         try:
             if len(y) != self._p or not all(map(math.isfinite, y)):
                 raise ValueError
@@ -209,9 +217,9 @@ class ControllerRuntime:
         except (TypeError, ValueError):
             ok = False
         if not ok:
-            return ModelError(f"y must be {self._p} finite numbers (absolute units); got "
+            return ModelError(f"y must be {_count(self._p)} (absolute units); got "
                               f"{y!r:.60}")
         if self._nr == 0:
             return ModelError("ref must be None: the controller has no reference input")
-        return ModelError(f"ref must be {self._nr} finite numbers (absolute units); got "
+        return ModelError(f"ref must be {_count(self._nr)} (absolute units); got "
                           f"{ref!r:.60}")

@@ -205,6 +205,19 @@ def test_runtime_errors_keep_the_state():
         plain.step([0.0, 0.0], [1.0])
 
 
+def test_a_scalar_reference_is_one_number():
+    """One reference channel: ``step(y, 1.2)`` is ``step(y, [1.2])`` (as simulate's
+    ``reference=1.2``); a scalar y for a two-output plant is refused."""
+    a, b = motor_tracking().runtime(), motor_tracking().runtime()
+    for k in range(5):
+        y = [1.0 + 0.01 * k, 0.1]
+        assert a.step(y, 1.2) == b.step(y, [1.2])
+    with pytest.raises(ModelError, match="y must be 2 finite numbers"):
+        a.step(1.0, 1.2)
+    with pytest.raises(ModelError, match="ref must be 1 finite number "):
+        a.step(y, [1.0, 2.0])
+
+
 def test_a_tracking_controller_pickles_with_its_reference_limits_and_operating_point():
     import pickle
 
