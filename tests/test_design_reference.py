@@ -55,10 +55,7 @@ def job(tmp_path_factory):
 
 
 def design_plant(model) -> dobsym.NonlinearPlant:
-    x, u, d = ca.SX.sym("x", model.n), ca.SX.sym("u", model.m), ca.SX.sym("d", model.q)
-    rhs = ca.mtimes(ca.DM(model.A), x) + ca.mtimes(ca.DM(model.Bu), u) \
-        + ca.mtimes(ca.DM(model.Bw), d)
-    return dobsym.NonlinearPlant(ca.Function("dc_motor", [x, u, d], [rhs]))
+    return dobsym.NonlinearPlant.from_model(model)
 
 
 def step_ref(t):
