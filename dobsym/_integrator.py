@@ -45,9 +45,11 @@ import dataclasses
 import math
 import os
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from ._jitcache import compiler_found, resolve_compiler
@@ -64,6 +66,9 @@ _AUTO_JIT_WORK = 200_000  # steps x substeps x loop-state size from which "auto"
 # the step-doubling sample: 64 + every 16th period (every 128th when the loop is compiled: the
 # check runs in the virtual machine, about 10x slower per period than the compiled loop)
 _CHECK_ALL, _CHECK_EVERY, _CHECK_EVERY_COMPILED = 64, 16, 128
+#: the check's finer loop of each coarse loop (kept while the coarse loop is)
+_FINE_LOOPS: weakref.WeakKeyDictionary[Loop, tuple[Loop, dict[int, ca.Function]]] = \
+    weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True)
@@ -209,22 +214,39 @@ def _check_indices(alive: np.ndarray, every: int) -> np.ndarray:
     return idx[np.unique(np.linspace(0, idx.size - 1, count).round().astype(int))]
 
 
+def _fine_loop(spec: LoopSpec, coarse: Loop | None) -> tuple[Loop, dict[int, ca.Function]]:
+    """The loop with twice the substeps of ``spec`` (and its maps by length), built once per
+    ``coarse`` loop (a campaign runs one loop for many runs: its check builds nothing more)."""
+    if coarse is not None:
+        got = _FINE_LOOPS.get(coarse)
+        if got is not None:
+            return got
+    fine, _ = build_loop(dataclasses.replace(spec, substeps=2 * spec.substeps), None)
+    entry: tuple[Loop, dict[int, ca.Function]] = (fine, {})
+    if coarse is not None:
+        _FINE_LOOPS[coarse] = entry
+    return entry
+
+
 def error_estimate(spec: LoopSpec, raw: LoopRun, t_grid: np.ndarray,
                    inputs: dict[str, np.ndarray], *,
-                   compiled: bool = False) -> tuple[float, int]:
+                   compiled: bool = False, coarse: Loop | None = None) -> tuple[float, int]:
     """The step-doubling estimate of an RK4 run's error (module docstring) and the number of
-    periods it integrated again (fewer when the run was ``compiled``)."""
+    periods it integrated again (fewer when the run was ``compiled``). ``coarse``: the loop
+    that made ``raw`` (its spec is ``spec``), whose finer twin is then built only once."""
     K = min(raw.quads.shape[1], raw.states.shape[1] - 1, raw.samples.shape[1])  # periods run
     alive = raw.samples[-1, :K] > 0.5
     idx = _check_indices(alive, _CHECK_EVERY_COMPILED if compiled else _CHECK_EVERY)
     if idx.size == 0:
         return 0.0, 0
-    fine, _ = build_loop(dataclasses.replace(spec, substeps=2 * spec.substeps), None)
+    fine, maps = _fine_loop(spec, coarse)
     args: list[Any] = [raw.states[:, idx], t_grid[idx]]
     for name in fine.inputs:
         a = np.asarray(inputs[name], dtype=float)
         args.append(np.tile(a[:, None], (1, idx.size)) if a.ndim == 1 else a[idx].T)
-    x2 = np.array(fine.step.map(idx.size)(*args)[0])[:spec.nx]
+    if idx.size not in maps:
+        maps[idx.size] = fine.step.map(idx.size)
+    x2 = np.array(maps[idx.size](*args)[0])[:spec.nx]
     xn = raw.states[:spec.nx, idx + 1]
     X = raw.states[:spec.nx, :K + 1]
     scale = np.max(np.abs(np.where(np.isfinite(X), X, 0.0)), axis=1)
@@ -264,7 +286,8 @@ def _check(opts: IntegratorOptions, out: Outcome, t_grid: np.ndarray,
     asks for after the first run, CVODES when that is too many or after the second."""
     spec, dg = out.spec, out.diagnostics
     t0 = time.perf_counter()
-    est, count = error_estimate(spec, out.raw, t_grid, inputs, compiled=out.loop.compiled)
+    est, count = error_estimate(spec, out.raw, t_grid, inputs, compiled=out.loop.compiled,
+                                coarse=out.loop)
     dg.update(error_estimate=est, check_periods=count,
               check_time=dg.get("check_time", 0.0) + time.perf_counter() - t0)
     if est <= opts.rtol:

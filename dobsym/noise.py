@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.signal import lfilter
 
 from ._validation import check_finite, check_positive
 from .errors import ArgumentTypeError, ModelError
@@ -89,8 +90,8 @@ class AR1(NoiseModel):
         c, s = self.corr, self.std
         v[0] = s * e[0]  # the stationary law
         innov = s * np.sqrt(1.0 - c * c)
-        for k in range(1, n):
-            v[k] = c * v[k - 1] + innov * e[k]
+        if n > 1:  # v_k = c v_(k-1) + innov e_k, as one filter (a Python loop held the GIL)
+            v[1:] = lfilter([innov], [1.0, -c], e[1:], axis=0, zi=(c * v[0])[None, :])[0]
         return v
 
 

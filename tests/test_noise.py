@@ -51,6 +51,20 @@ def test_ar1_statistics(corr):
     assert abs(_lag1(v) - corr) < Z * np.sqrt((1 - corr**2) / N_STAT)
 
 
+def test_ar1_is_its_defining_recursion():
+    """v_0 = std e_0, v_k = corr v_(k-1) + std sqrt(1 - corr^2) e_k on the seeded normals e
+    (the filter that computes it gives the recursion's numbers; same products, same sums)."""
+    std, corr, n, p = 5.0, 0.7, 3000, 3
+    e = np.random.default_rng(11).standard_normal((n, p))
+    want = np.empty((n, p))
+    want[0] = std * e[0]
+    for k in range(1, n):
+        want[k] = corr * want[k - 1] + std * np.sqrt(1 - corr**2) * e[k]
+    got = AR1(std, corr, seed=11).samples(n, p)
+    assert np.allclose(got, want, rtol=1e-14, atol=0)
+    assert AR1(std, corr, seed=11).samples(1, 2).shape == (1, 2)
+
+
 def test_ar1_is_stationary_from_the_first_sample():
     # across many independent columns, v_0 already has the marginal std
     std, corr = 0.5, 0.95
