@@ -182,6 +182,26 @@ def _s_equivalent(z: np.ndarray, Ts: float) -> np.ndarray:
     return np.log(z[np.abs(z) > 1e-300]) / Ts
 
 
+def _response_column(axes: Any, tr: Any, model: Any, title: str, *,
+                     rho: float | None = None) -> None:
+    """One column of a response figure: z = Cz x above (with the reference ``rho``), the
+    applied inputs below."""
+    z = tr.x @ model.Cz.T
+    for i in range(z.shape[1]):
+        axes[0].plot(tr.t, z[:, i], label=f"z{i + 1}")
+    if rho is not None:
+        axes[0].axhline(rho, color="k", lw=0.6, ls=":", label="rho")
+    for i in range(model.m):
+        axes[1].step(tr.t, tr.u[:, i], where="post", label=f"u{i + 1}")
+    axes[0].set_title(title)
+    axes[0].set_ylabel("z = Cz x (model units)")
+    axes[1].set_ylabel("u (model units)")
+    axes[1].set_xlabel("t (time unit of A)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+
+
 def _response_figure(res: DesignResult, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
@@ -195,18 +215,7 @@ def _response_figure(res: DesignResult, path: Path) -> Path:
         e = np.zeros(m.q)
         e[j] = 1.0
         tr = record_trace(ctrl, N, disturbance=_constant(e), reference=zero_reference(ctrl, N))
-        z = tr.x @ m.Cz.T
-        for i in range(z.shape[1]):
-            axes[0, j].plot(tr.t, z[:, i], label=f"z{i + 1}")
-        for i in range(m.m):
-            axes[1, j].step(tr.t, tr.u[:, i], where="post", label=f"u{i + 1}")
-        axes[0, j].set_title(f"unit step in w{j + 1}")
-        axes[0, j].set_ylabel("z = Cz x (model units)")
-        axes[1, j].set_ylabel("u (model units)")
-        axes[1, j].set_xlabel("t (time unit of A)")
-        for ax in axes[:, j]:
-            ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=8)
+        _response_column(axes[:, j], tr, m, f"unit step in w{j + 1}")
     how = (f"delayed design model (5.1), h = {m.delay:g}" if m.delay else "design model (2.8)")
     fig.suptitle(f"{spec.name}: sampled closed loop ({spec.chain} chain), disturbance step "
                  f"response\n({how}, {ctrl.describe().title})")
@@ -442,19 +451,7 @@ def _reference_figure(res: DesignResult, path: Path) -> Path:
     fig, axes = plt.subplots(2, len(runs), figsize=(4.2 * len(runs), 6), squeeze=False,
                              sharex=True)
     for j, (i, tr) in enumerate(runs):
-        z = tr.x @ m.Cz.T
-        for k in range(z.shape[1]):
-            axes[0, j].plot(tr.t, z[:, k], label=f"z{k + 1}")
-        axes[0, j].axhline(1.0, color="k", lw=0.6, ls=":", label="rho")
-        for k in range(m.m):
-            axes[1, j].step(tr.t, tr.u[:, k], where="post", label=f"u{k + 1}")
-        axes[0, j].set_title(f"unit reference step, z{i + 1} tracks")
-        axes[0, j].set_ylabel("z = Cz x (model units)")
-        axes[1, j].set_ylabel("u (model units)")
-        axes[1, j].set_xlabel("t (time unit of A)")
-        for ax in axes[:, j]:
-            ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=8)
+        _response_column(axes[:, j], tr, m, f"unit reference step, z{i + 1} tracks", rho=1.0)
     fig.suptitle(f"{res.spec.name}: reference step response\n(design model (2.8), w = 0, "
                  f"reference {res.spec.reference['kind']})")  # type: ignore[index]
     return _save(fig, (), path)
