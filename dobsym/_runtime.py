@@ -179,8 +179,9 @@ class ControllerRuntime:
     def step(self, y: Any, ref: Any = None) -> list[float]:
         """One sample: absolute measurement ``y`` (p numbers) and reference ``ref`` (None: the
         last one) in, the absolute input u_k (a list of m floats, limits applied) out; the
-        state advances. A scalar ``y`` or ``ref`` stands for one number. ModelError for a y or ref of the wrong size or not finite (the state
-        is then unchanged, as the C step keeps its state)."""
+        state advances. A scalar ``y`` or ``ref`` stands for one number. ModelError for a y
+        or ref of the wrong size or not finite (the state is then unchanged, as the C step
+        keeps its state)."""
         if not hasattr(y, "__len__"):  # a scalar: one measured output
             y = (y,)
         if ref is not None and not hasattr(ref, "__len__"):  # one reference channel
