@@ -191,7 +191,6 @@ def test_maglev_fixed_delta_certified(maglev_case, maglev_design):
     _certify(eso, res)
 
 
-@pytest.mark.slow
 def test_maglev_delta_search_certified(maglev_case, maglev_design):
     eso = ESO(maglev_case.model, 2)
     res = lmi_observer_gain(eso, maglev_design.K, Disk(0, 40))

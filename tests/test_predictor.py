@@ -591,7 +591,6 @@ def test_control_history_since_keeps_the_window():
         H.since(1.5)
 
 
-@pytest.mark.slow
 def test_table_5_2_window_to_infinity_equals_the_15_s_window():
     # Table 5.2 states t + Dt in [Dt, inf): with T = 40 s the maxima are those of T = 15 s
     # (measured identical to 4 digits for Omega = 0.5, 2, 4: the steady state is periodic).

@@ -1,8 +1,8 @@
 """Robustness studies (issue 14, item 5): ``dobsym reproduce robustness``.
 
-The fast tests run small populations through the study functions; the ``slow`` ones run the
-reduced default study once (the size of ``dobsym reproduce robustness``) and assert the claims
-of the README's "Robustness" table on the tables it writes (JSON), and that the trade-off
+The first tests run small populations through the study functions; the others run the
+reduced default study once (the size of ``dobsym reproduce robustness``, ~25 s) and assert the
+claims of the README's "Robustness" table on the tables it writes (JSON), and that the trade-off
 search's reported settings reproduce when re-run alone.
 """
 
@@ -125,7 +125,7 @@ def test_maglev_r2_beats_r0_under_uncertainty_small():
         assert r2["cost_max"] < r0["cost_p05"]
 
 
-# --- slow: the reduced default study, its files and the README's claims --------------------------
+# --- the reduced default study, its files and the README's claims ------------------------------
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
@@ -142,7 +142,6 @@ def study(tmp_path_factory):
     return root, folder, tables
 
 
-@pytest.mark.slow
 def test_the_study_writes_its_files_only_in_the_output_folder(study):
     root, folder, _ = study
     assert sorted(p.name for p in root.iterdir()) == ["out"]
@@ -150,7 +149,6 @@ def test_the_study_writes_its_files_only_in_the_output_folder(study):
     assert {p.name for p in folder.iterdir()} == FILES
 
 
-@pytest.mark.slow
 def test_the_tables_state_what_their_metrics_mean(study):
     _, folder, tables = study
     for key, meanings in (("maglev", rm.METRIC_MEANINGS), ("glucose", rg.METRIC_MEANINGS),
@@ -169,7 +167,6 @@ def test_the_tables_state_what_their_metrics_mean(study):
     assert tables["glucose"]["n"] == rs.REDUCED["glucose"] == 16
 
 
-@pytest.mark.slow
 def test_readme_claim_maglev_r2_lowest_cost_no_levitation_lost(study):
     rows = study[2]["maglev"]["rows"]
     for scen in ("slope", "sine"):
@@ -194,7 +191,6 @@ def test_readme_claim_maglev_r2_lowest_cost_no_levitation_lost(study):
         assert got == pytest.approx(cost, rel=0.02), (scen, law)
 
 
-@pytest.mark.slow
 def test_readme_claim_noise_degrades_r2_more_than_r0(study):
     rows = study[2]["glucose"]["rows"]
     n = study[2]["glucose"]["n"]
@@ -230,7 +226,6 @@ def test_readme_claim_noise_degrades_r2_more_than_r0(study):
     assert 54.0 < kal2["min_glucose_fasting_median"] < 95.0
 
 
-@pytest.mark.slow
 def test_readme_claim_noise_free_r2_lower_peak_yet_hypoglycaemia(study):
     rows = study[2]["glucose"]["rows"]
     for obs in ("lmi", "kalman"):
@@ -247,7 +242,6 @@ def test_readme_claim_noise_free_r2_lower_peak_yet_hypoglycaemia(study):
         assert rej["n_below_54"] > r2["n_below_54"]
 
 
-@pytest.mark.slow
 def test_readme_claim_tradeoff_settings_exist_and_reproduce(study):
     tr = study[2]["tradeoff"]
     rows = tr["rows"]
