@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 
 import dobsym
@@ -29,3 +32,34 @@ def multisine(amp, freq, phase):
         return np.array([w(t, k) for k in range(r + 1)])
 
     return w, w_r
+
+
+def scalar_model() -> dobsym.DisturbedModel:
+    """x' = x + u + w, y = z = x (the scalar plant of Sec. 4.4)."""
+    return dobsym.DisturbedModel([[1.0]], [[1.0]], [[1.0]])
+
+
+def sampled_mimo_model() -> dobsym.DisturbedModel:
+    """n = 4, m = 2, q = 2, p = 2, n_z = 3, seeded; open-loop modes near -1 (a horizon of 20
+    time constants is a few tens of time units): the MIMO plant of the sampled-data tests."""
+    rng = np.random.default_rng(13)
+    A = rng.normal(size=(4, 4)) / 2.0 - 1.0 * np.eye(4)
+    return dobsym.DisturbedModel(A, rng.normal(size=(4, 2)), rng.normal(size=(4, 2)),
+                                 Cy=rng.normal(size=(2, 4)), Cz=rng.normal(size=(3, 4)))
+
+
+MOTOR = Path(__file__).resolve().parents[1] / "codegen" / "dc_motor.toml"
+
+
+def motor_tracking_controller(**kw: Any) -> dobsym.Controller:
+    """The DC motor of codegen/dc_motor.toml (not in the thesis): its sampled tracking DOBC
+    (reference=True) with the discrete current-form ESO on the file's poles; ``kw`` go to
+    :func:`dobsym.controller` (reference, limits, operating point)."""
+    from dobsym.design_schema import load_design_file
+
+    spec = load_design_file(MOTOR)
+    model, Ts, r = spec.model, spec.Ts, spec.r
+    design = dobsym.dobc(model, spec.gamma, spec.R, r=r, Ts=Ts, reference=True)
+    eso = dobsym.ESO(model, r)
+    gain = eso.place(spec.observer["poles"], Ts=Ts, form="current")
+    return dobsym.controller(design, eso, gain, **kw)

@@ -12,28 +12,19 @@ docstring: current 100 w_0, u = 100 w_0 - w_1).
 from __future__ import annotations
 
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.linalg
+from _signals import MOTOR
+from _signals import motor_tracking_controller as motor_controller
 
 import dobsym
 from dobsym import ESO, ModelError
 from dobsym.design_schema import load_design_file
 
-MOTOR = Path(__file__).resolve().parents[1] / "codegen" / "dc_motor.toml"
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
                                reason="needs gcc and make")
-
-
-def motor_controller(**kw):
-    spec = load_design_file(MOTOR)
-    model, Ts, r = spec.model, spec.Ts, spec.r
-    design = dobsym.dobc(model, spec.gamma, spec.R, r=r, Ts=Ts, reference=True)
-    eso = ESO(model, r)
-    gain = eso.place(spec.observer["poles"], Ts=Ts, form="current")
-    return dobsym.controller(design, eso, gain, **kw)
 
 
 def motor_tracking():

@@ -24,6 +24,8 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.linalg
+from _signals import sampled_mimo_model as mimo_model
+from _signals import scalar_model
 from scipy.optimize import linear_sum_assignment
 
 import dobsym
@@ -77,21 +79,7 @@ def w_derivatives(coef: np.ndarray, r: int, t: float = 0.0) -> np.ndarray:
     return np.concatenate(out)
 
 
-# --- the plants ---------------------------------------------------------------------------------
-
-
-def scalar_model() -> DisturbedModel:
-    # x' = x + u + w, y = z = x (the scalar plant of Sec. 4.4)
-    return DisturbedModel([[1.0]], [[1.0]], [[1.0]])
-
-
-def mimo_model() -> DisturbedModel:
-    # n = 4, m = 2, q = 2, p = 2, seeded; open loop modes near -1 (a horizon of 20 time
-    # constants is a few tens of time units)
-    rng = np.random.default_rng(13)
-    A = rng.normal(size=(4, 4)) / 2.0 - 1.0 * np.eye(4)
-    return DisturbedModel(A, rng.normal(size=(4, 2)), rng.normal(size=(4, 2)),
-                          Cy=rng.normal(size=(2, 4)), Cz=rng.normal(size=(3, 4)))
+# --- the plants (the scalar and MIMO ones: tests/_signals.py) -----------------------------------
 
 
 def dc_motor() -> DisturbedModel:

@@ -23,25 +23,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.linalg
+from _signals import sampled_mimo_model as mimo_model
+from _signals import scalar_model
 
 import dobsym
 from dobsym import ESO, DisturbedModel, ModelError
 from dobsym.design_schema import load_design_file
 
 MOTOR = Path(__file__).resolve().parents[1] / "codegen" / "dc_motor.toml"
-
-
-def scalar_model() -> DisturbedModel:
-    # x' = x + u + w, z = x (the scalar plant of Sec. 4.4)
-    return DisturbedModel([[1.0]], [[1.0]], [[1.0]])
-
-
-def mimo_model() -> DisturbedModel:
-    # n = 4, m = 2, q = 2, n_z = 3, seeded (the MIMO plant of tests/test_sampled.py)
-    rng = np.random.default_rng(13)
-    A = rng.normal(size=(4, 4)) / 2.0 - 1.0 * np.eye(4)
-    return DisturbedModel(A, rng.normal(size=(4, 2)), rng.normal(size=(4, 2)),
-                          Cy=rng.normal(size=(2, 4)), Cz=rng.normal(size=(3, 4)))
 
 
 def derivatives(coef: np.ndarray, r: int, t: float = 0.0) -> np.ndarray:
