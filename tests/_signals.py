@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -63,3 +64,15 @@ def motor_tracking_controller(**kw: Any) -> dobsym.Controller:
     eso = dobsym.ESO(model, r)
     gain = eso.place(spec.observer["poles"], Ts=Ts, form="current")
     return dobsym.controller(design, eso, gain, **kw)
+
+
+def poly_derivatives(coef: np.ndarray, r: int, t: float = 0.0) -> np.ndarray:
+    """[f; f'; ...; f^(r)](t) stacked, of the polynomial f(t) = sum_k coef[k] t^k
+    (coef (deg+1, channels)): a disturbance's or a reference's w_r of Thm 3.3.1."""
+    out = []
+    for i in range(r + 1):
+        d = np.zeros(coef.shape[1])
+        for k in range(i, coef.shape[0]):
+            d += coef[k] * math.factorial(k) / math.factorial(k - i) * t ** (k - i)
+        out.append(d)
+    return np.concatenate(out)

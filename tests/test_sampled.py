@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.linalg
+from _signals import poly_derivatives as w_derivatives
 from _signals import sampled_mimo_model as mimo_model
 from _signals import scalar_model
 from scipy.optimize import linear_sum_assignment
@@ -66,17 +67,6 @@ def matched_error(achieved: np.ndarray, requested: np.ndarray) -> float:
     D = np.abs(np.asarray(achieved)[:, None] - np.asarray(requested)[None, :])
     i, j = linear_sum_assignment(D)
     return float(D[i, j].max())
-
-
-def w_derivatives(coef: np.ndarray, r: int, t: float = 0.0) -> np.ndarray:
-    """[w; w'; ...; w^{(r)}](t) of w(t) = sum_k coef[k] t^k (coef (deg+1, q))."""
-    out = []
-    for i in range(r + 1):
-        d = np.zeros(coef.shape[1])
-        for k in range(i, coef.shape[0]):
-            d += coef[k] * math.factorial(k) / math.factorial(k - i) * t ** (k - i)
-        out.append(d)
-    return np.concatenate(out)
 
 
 # --- the plants (the scalar and MIMO ones: tests/_signals.py) -----------------------------------

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.linalg
+from _signals import poly_derivatives as derivatives
 from _signals import sampled_mimo_model as mimo_model
 from _signals import scalar_model
 
@@ -31,17 +32,6 @@ from dobsym import ESO, DisturbedModel, ModelError
 from dobsym.design_schema import load_design_file
 
 MOTOR = Path(__file__).resolve().parents[1] / "codegen" / "dc_motor.toml"
-
-
-def derivatives(coef: np.ndarray, r: int, t: float = 0.0) -> np.ndarray:
-    """[f; f'; ...; f^{(r)}](t) of f(t) = sum_k coef[k] t^k (coef (deg+1, channels))."""
-    out = []
-    for i in range(r + 1):
-        d = np.zeros(coef.shape[1])
-        for k in range(i, coef.shape[0]):
-            d += coef[k] * math.factorial(k) / math.factorial(k - i) * t ** (k - i)
-        out.append(d)
-    return np.concatenate(out)
 
 
 def polynomial(coef: np.ndarray):
