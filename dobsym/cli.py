@@ -264,7 +264,8 @@ def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
     if res.verification is not None:
         v = res.verification
         say(out, f"  C verified over {v.steps} steps: max relative difference "
-              f"{v.max_rel_diff:.3g} (tolerance {v.tolerance_rel:.3g})")
+              f"{v.max_rel_diff:.3g} within the a priori round-off bound {v.bound_rel:.3g} "
+              f"x safety {v.safety:g} = {v.tolerance_rel:.3g} ({v.package.precision})")
     say(out, f"  wrote {res.out_dir}/ (design.json, report.md, response.png, poles.png, "
           "chains.png, c/)")
     return 0

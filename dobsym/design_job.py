@@ -456,7 +456,8 @@ def _design_json(res: DesignResult) -> dict[str, Any]:
         out["verification"] = {"steps": v.steps, "cflags": v.cflags,
                                "max_abs_diff": v.max_abs_diff, "max_rel_diff": v.max_rel_diff,
                                "bound_rel": v.bound_rel, "tolerance_rel": v.tolerance_rel,
-                               "passed": v.passed, "saturated_steps": v.saturated_steps}
+                               "safety": v.safety, "passed": v.passed,
+                               "saturated_steps": v.saturated_steps}
     return _jsonable(out)
 
 
@@ -493,8 +494,10 @@ def run_design(spec: DesignSpec, out_dir: str | os.PathLike[str], *, verify: boo
             for junk in ("harness.c", f"{spec.name}_harness", f"{spec.name}_example"):
                 (tmp / "c" / junk).unlink(missing_ok=True)
             if not ver.passed:
-                raise DesignError(f"the generated C does not match the Python step "
-                                  f"(max relative difference {ver.max_rel_diff:.3g} > "
+                raise DesignError(f"the generated C does not match the Python step: it "
+                                  f"differs by more than {ver.safety:g} x its a priori "
+                                  f"round-off bound (max relative difference "
+                                  f"{ver.max_rel_diff:.3g}, bound x safety "
                                   f"{ver.tolerance_rel:.3g})")
         res = DesignResult(spec=spec, design=ship.design, eso=eso, L=ship.L, controller=ctrl,
                            observer_poles=ship.observer_poles, sampled_eigs=eigs,

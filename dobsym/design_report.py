@@ -427,8 +427,10 @@ def report_markdown(res: DesignResult) -> str:
         lines.append("Not verified here: run `dobsym design ... --verify` (needs gcc and make).")
     else:
         lines.append(f"Verified against the Python step over {v.steps} closed-loop steps with "
-                     f"`{v.cflags}`: max relative difference {v.max_rel_diff:.3g} (tolerance "
-                     f"{v.tolerance_rel:.3g}), {'passed' if v.passed else 'FAILED'}.")
+                     f"`{v.cflags}`: max relative difference {v.max_rel_diff:.3g}, tolerance "
+                     f"{v.tolerance_rel:.3g} (the a priori round-off bound of the step on this "
+                     f"trace, {v.bound_rel:.3g} relative, x safety {v.safety:g}), "
+                     f"{'passed' if v.passed else 'FAILED'}.")
     lines.append("")
     return "\n".join(lines)
 

@@ -3,8 +3,11 @@
 :func:`record_trace` runs a sampled controller in closed loop with its linear design model;
 :func:`verify_c` builds the package of :func:`dobsym.generate_c` with the machine's compiler
 through its Makefile, replays the trace through a C harness (:func:`run_c`) and compares with
-the Python step. Double precision must agree to ``1e-12`` (relative to each signal's peak);
-single precision must stay within the first-order round-off bound of :func:`roundoff_bound`.
+the Python step. Either precision must stay, entry by entry and sample by sample, within
+``ROUNDOFF_SAFETY`` times the a priori round-off bound of :func:`roundoff_bound` for that
+trace (plus the rounding of the unit conversions at the C boundary when the controller has
+an operating point): never a fixed constant, since the Python side runs numpy's BLAS, whose
+summation order (and so its last bits) differs between CPUs and OpenBLAS kernels.
 Every kind of sampled controller (:class:`~dobsym.SampledController`) is verified the same
 way. A loop that is not stable (``controller.sampled_loop()``) cannot be verified on a trace
 of finite length and is refused with its spectral radius.
@@ -22,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._controller_base import SampledController, check_controller
+from ._controller_base import SampledController, _abs_power_sum, _linear_map, check_controller
 from ._linalg import zoh
 from ._validation import as_vector, check_choice, check_instance, check_int
 from .codegen import (
@@ -36,11 +39,23 @@ from .codegen import (
 )
 from .errors import CBuildError, DesignError, ModelError
 
-__all__ = ["CRun", "CVerification", "ClosedLoopTrace", "DOUBLE_RTOL", "record_trace",
+__all__ = ["CRun", "CVerification", "ClosedLoopTrace", "ROUNDOFF_SAFETY", "record_trace",
            "roundoff_bound", "run_c", "verify_c"]
 
-#: Relative agreement required of a double-precision build.
-DOUBLE_RTOL = 1e-12
+#: Safety factor on the first-order round-off bound in :func:`verify_c`: the bound neglects
+#: terms of order (k eps)^2, far below a factor of 2 for any step dobsym builds.
+ROUNDOFF_SAFETY = 2.0
+
+
+def __getattr__(name: str) -> Any:
+    if name == "DOUBLE_RTOL":  # the fixed tolerance verify_c used before the bound
+        import warnings
+
+        warnings.warn("dobsym.verify.DOUBLE_RTOL is deprecated: verify_c compares with the "
+                      "a priori round-off bound (CVerification.tolerance_rel)",
+                      DeprecationWarning, stacklevel=2)
+        return 1e-12
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 _UNIT_ROUNDOFF = {"double": 2.0**-53, "float": 2.0**-24}
 
@@ -83,8 +98,10 @@ class CVerification:
     ``max_abs_diff`` is the largest absolute difference over the trace and over every entry of
     u and of the carried state; ``max_rel_diff`` divides each entry's largest difference by that
     entry's peak magnitude over the trace. ``bound_u`` / ``bound_eta`` are the a priori
-    round-off bounds of :func:`roundoff_bound` (per entry) and ``bound_rel`` their relative
-    size. ``passed``: double agrees to ``tolerance_rel`` (1e-12); float stays within the bound.
+    round-off bounds of :func:`roundoff_bound` (per entry, with the boundary conversions of an
+    operating point) and ``bound_rel`` their relative size; ``safety`` the factor applied
+    (:data:`ROUNDOFF_SAFETY`) and ``tolerance_rel`` = safety x bound_rel. ``passed``: every
+    entry of u and of the carried state within safety x its bound at every sample.
     """
 
     package: CPackage
@@ -101,6 +118,7 @@ class CVerification:
     trace: ClosedLoopTrace
     c: CRun
     build_log: str
+    safety: float = ROUNDOFF_SAFETY
 
 
 # --------------------------------------------------------------------------- closed-loop trace
@@ -225,7 +243,11 @@ def roundoff_bound(
     |e_k| <= sum_i |Phi^i| max_j (|Phi| |d1_j| + |d2_j|); u = clamp(K eta_hat) adds |K| |d1| and
     the rounding of K eta_hat and of the limits (the clamp is 1-Lipschitz). The unit roundoff
     of the Python reference (double) is added to that of the C build. Each controller kind
-    supplies its step's bound (``controller.roundoff_bound``).
+    supplies its step's bound (``controller.roundoff_bound``); with an operating point the
+    rounding of the unit conversions at the C boundary is added (absolute y, u_prev, ref in,
+    u + u_op out), propagated through the step's linear maps. The bound holds for any
+    summation order, so it bounds the difference between any two double evaluations of the
+    step (the C, CasADi's virtual machine, the runtime's ``numpy.dot``).
 
     Returns
     -------
@@ -237,9 +259,55 @@ def roundoff_bound(
     check_instance("trace", trace, ClosedLoopTrace)
     eps = _UNIT_ROUNDOFF[precision] + _UNIT_ROUNDOFF["double"]
     if ctrl.reference is not None:  # the reference path: its arguments along the trace
-        return ctrl.roundoff_bound(trace.eta, trace.y, trace.u_prev, eps,  # type: ignore[call-arg]
-                                   ref=trace.ref)
-    return ctrl.roundoff_bound(trace.eta, trace.y, trace.u_prev, eps)
+        bu, be = ctrl.roundoff_bound(trace.eta, trace.y, trace.u_prev,  # type: ignore[call-arg]
+                                     eps, ref=trace.ref)
+    else:
+        bu, be = ctrl.roundoff_bound(trace.eta, trace.y, trace.u_prev, eps)
+    cu, ce = _boundary_bound(ctrl, trace, eps)
+    return bu + cu, be + ce
+
+
+def _boundary_bound(ctrl: SampledController, tr: ClosedLoopTrace,
+                    eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Extra bound on |C - Python| from the unit conversions at the C boundary.
+
+    With an operating point the C step takes absolute y, u_prev (and ref) and subtracts the
+    operating point, and returns u + u_op; the Python side forms the absolute samples and
+    subtracts u_op back. Each conversion rounds by at most eps (|absolute| + |operating
+    point|) per entry (delta_k). These input errors enter the step's linear maps: the carried
+    state by e_{k+1} = J_eta e_k + J_in delta_k, bounded by
+    sum_i |J_eta^i| max_k(sum |J_in| delta_k),
+    u by |L_eta| e + sum |L_in| delta (the clamp is 1-Lipschitz, so the unclamped law's maps
+    bound it; a register entry that takes the clamped u is bounded by the law's row), plus
+    twice the rounding of u + u_op. Zero without an operating point.
+    """
+    op = ctrl.operating_point
+    ns, m = tr.eta.shape[1], tr.u.shape[1]
+    if op is None or op.is_zero:
+        return np.zeros(m), np.zeros(ns)
+    sizes = ctrl.step_sizes()
+    law = ctrl.law
+    if law is None:  # pragma: no cover - every sampled controller has a law
+        raise ModelError("the boundary bound needs the controller's law")
+    step = ctrl.sampled_parts("roundoff_bound")[0]
+    J = _linear_map(step, sizes)
+    S = _abs_power_sum(J[0])  # sum_i |J_eta^i| of the signed map
+    J = [np.abs(a) for a in J]
+    L = [np.abs(a) for a in _linear_map(law, sizes)]
+    if ctrl.delay_samples:  # the register's newest entry takes the clamped u (DOBP step)
+        for Ji, Li in zip(J, L, strict=True):
+            Ji[ns - m:] = np.maximum(Ji[ns - m:], Li)
+    if ctrl.rate_limit is not None:  # u in [u_prev - rate Ts, u_prev + rate Ts]
+        L[2] = L[2] + np.eye(m)
+    ins = [tr.y, tr.u_prev] + ([] if tr.ref is None else [tr.ref])
+    ops = [op.y_op, op.u_op] + ([] if tr.ref is None else [op.ref_op])
+    delta = [eps * (np.abs(x + o) + np.abs(o)) for x, o in zip(ins, ops, strict=True)]
+    into_state = np.sum([d @ Ji.T for d, Ji in zip(delta, J[1:], strict=True)], axis=0)
+    into_u = np.sum([d @ Li.T for d, Li in zip(delta, L[1:], strict=True)], axis=0)
+    E = S @ into_state.max(axis=0)
+    u_abs = np.abs(tr.u + op.u_op) + np.abs(op.u_op)
+    du = L[0] @ E + into_u.max(axis=0) + 2 * eps * u_abs.max(axis=0)
+    return du, E
 
 
 # --------------------------------------------------------------------------- build and run
@@ -375,8 +443,12 @@ def verify_c(
     Returns
     -------
     CVerification
-        ``passed`` when a double build agrees to 1e-12 relative, or a float build stays within
-        the round-off bound of :func:`roundoff_bound` entry by entry.
+        ``passed`` when every entry of u and of the carried state stays within
+        ``ROUNDOFF_SAFETY`` (2) times its a priori round-off bound (:func:`roundoff_bound`,
+        plus the boundary conversions of an operating point) at every sample, for a double
+        or a float build alike. The bound is computed for this trace, so the verdict does not
+        depend on the machine's BLAS kernel; ``tolerance_rel`` reports it relative to each
+        signal's peak.
     """
     ctrl = check_controller(controller, "verify_c")
     tr = trace if trace is not None else record_trace(ctrl, steps)
@@ -411,13 +483,11 @@ def verify_c(
     bu, be = roundoff_bound(ctrl, tr, precision)
     brel = np.concatenate([_rel(np.broadcast_to(bu, tr.u.shape), tr.u),
                            _rel(np.broadcast_to(be, tr.eta_next.shape), tr.eta_next)])
+    # an entry that stays 0 on the trace has no relative size (checked absolutely all the same)
+    brel = brel[np.isfinite(brel)] if np.any(np.isfinite(brel)) else np.zeros(1)
     max_rel = float(rel.max())
-    if precision == "double":
-        tol = DOUBLE_RTOL
-        passed = max_rel <= tol
-    else:
-        tol = float(brel.max())
-        passed = bool(np.all(du <= bu) and np.all(de <= be))
+    tol = ROUNDOFF_SAFETY * float(brel.max())
+    passed = bool(np.all(du <= ROUNDOFF_SAFETY * bu) and np.all(de <= ROUNDOFF_SAFETY * be))
     return CVerification(
         package=pkg, cflags=cflags, steps=len(tr.t),
         max_abs_diff=float(max(du.max(), de.max())), max_rel_diff=max_rel,

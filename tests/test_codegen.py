@@ -69,18 +69,50 @@ def test_thesis_gains_are_stable(maglev_ctrl, glucose_ctrl):
 
 
 @pytest.mark.parametrize("case", ["maglev", "glucose"])
-def test_double_agrees_to_1e12_over_1000_steps(case, request, tmp_path, glucose_trace):
+def test_double_within_the_roundoff_bound_over_1000_steps(case, request, tmp_path,
+                                                          glucose_trace):
     ctrl = request.getfixturevalue(f"{case}_ctrl")
     trace = glucose_trace if case == "glucose" else None
     v = dobsym.verify_c(ctrl, tmp_path, steps=1000, name=case, trace=trace)
     assert v.steps == 1000
     assert v.cflags == "-std=c99 -Wall -Wextra -pedantic -Werror -O2"
     assert "-Werror" in v.build_log and "warning" not in v.build_log.lower()
-    assert v.passed
-    assert v.max_rel_diff <= 1e-12
-    assert v.max_abs_diff <= 1e-12 * max(np.abs(v.trace.u).max(), np.abs(v.trace.eta_next).max())
+    # the verdict rests on the a priori bound of this trace (numpy's BLAS on the Python side
+    # rounds differently on other CPUs), entry by entry, never on a fixed constant
+    assert v.passed and v.safety == 2.0
+    du = np.abs(v.c.u - v.trace.u)
+    de = np.abs(v.c.eta - v.trace.eta_next)
+    assert np.all(du <= v.safety * v.bound_u) and np.all(de <= v.safety * v.bound_eta)
+    assert v.max_rel_diff <= v.tolerance_rel == v.safety * v.bound_rel
+    # the bound is informative: a relative error of 1e-6 would be caught
+    assert v.bound_rel < 1e-6
     # the trace is a genuine closed loop: the controller moves
     assert np.abs(v.trace.u).max() > 0 and np.abs(v.trace.x).max() > 0
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize(("factor", "refused"), [(1e-6, True), (4e-16, False)])
+def test_verify_refuses_a_c_step_off_by_more_than_the_bound(maglev_ctrl, tmp_path, monkeypatch,
+                                                             factor, refused):
+    # A planted error in the shipped C: u scaled by (1 + factor). 1e-6 relative is far above
+    # the trace's round-off bound (~1e-9 relative) and must be refused; 2 ulp (4e-16) is
+    # round-off and must pass: the bound can fail, and does not fail on round-off.
+    real = verify.generate_c
+
+    def planted(*args, **kw):
+        pkg = real(*args, **kw)
+        src = pkg.out_dir / f"{pkg.name}.c"
+        text = src.read_text()
+        assert text.count("u[i] = u_new[i];") == 1
+        src.write_text(text.replace("u[i] = u_new[i];", f"u[i] = u_new[i] * (1.0 + {factor!r});"))
+        return pkg
+
+    monkeypatch.setattr(verify, "generate_c", planted)
+    v = dobsym.verify_c(maglev_ctrl, tmp_path, steps=300, name="maglev")
+    assert v.passed is (not refused)
+    if refused:
+        assert np.max(np.abs(v.c.u - v.trace.u) - v.safety * v.bound_u) > 0
+        assert v.max_rel_diff > v.tolerance_rel
 
 
 @pytest.mark.parametrize("case", ["maglev", "glucose"])
@@ -96,7 +128,7 @@ def test_float_within_reported_bound(case, request, tmp_path, glucose_trace):
     assert np.all(du <= v.bound_u) and np.all(de <= v.bound_eta)
     # a float build really rounds (differs from double) and the bound is informative
     assert 1e-9 < v.max_rel_diff <= v.bound_rel < 1.0
-    assert v.tolerance_rel == v.bound_rel
+    assert v.tolerance_rel == v.safety * v.bound_rel
 
 
 def test_glucose_limits_applied_inside_the_step(glucose_ctrl, glucose_trace, glucose_case,

@@ -81,7 +81,7 @@ def test_glucose_file_with_verification(tmp_path, capsys):
     assert d["sampling"]["method"] == "foh" and d["sampling"]["Ts"] == 5.0
     assert d["saturation"]["u_min"] == [-27647.348951911223]
     v = d["verification"]
-    assert v["passed"] and v["max_rel_diff"] <= 1e-12 and v["steps"] == 1000
+    assert v["passed"] and v["max_rel_diff"] <= v["tolerance_rel"] < 1e-6 and v["steps"] == 1000
     assert "-Werror" in v["cflags"]
     # the verification's build products do not stay in the shipped package
     assert sorted(p.name for p in (out / "c").iterdir()) == [
@@ -333,7 +333,7 @@ def test_delayed_oscillator_file_designs_a_predictor_controller_and_verifies_c(t
     # the reported radius is the growth rate of an independent simulation of the loop
     assert abs(_growth_rate(_osc_controller("foh", "dobc")) - rho) < 1e-3
     v = d["verification"]
-    assert v["passed"] and v["max_rel_diff"] <= 1e-12 and v["steps"] == 1000
+    assert v["passed"] and v["max_rel_diff"] <= v["tolerance_rel"] < 1e-6 and v["steps"] == 1000
     assert "-Werror" in v["cflags"]
     assert "#define DELAYED_OSCILLATOR_NX 16" in (out / "c" / "delayed_oscillator.h").read_text()
     assert sorted(p.name for p in (out / "c").iterdir()) == [

@@ -76,7 +76,8 @@ def test_the_job_writes_a_tracking_c_package_that_compiles_warning_free(job, tmp
     d = json.loads((out / "design.json").read_text())
     assert d["reference"]["kind"] == "filter" and d["reference"]["track"] == [0]
     assert d["reference"]["c_reference_size"] == 1 == ctrl.reference_size
-    assert d["verification"]["passed"] and d["verification"]["max_rel_diff"] <= 1e-12
+    ver = d["verification"]  # within the a priori round-off bound (x safety) of the trace
+    assert ver["passed"] and ver["max_rel_diff"] <= ver["tolerance_rel"] < 1e-6
     # the verification trace had a reference step (record_trace's default: 0 -> 1 at 30 %)
     header = (out / "c" / "dc_motor_servo.h").read_text()
     assert re.search(r"#define DC_MOTOR_SERVO_NR 1\b", header)
@@ -164,13 +165,11 @@ def test_the_c_step_fed_simulate_measurements_agrees_with_python(job, servo_run,
     at 0.5 s; absolute units at the C boundary) against the Python step replayed on the same
     samples: verify_c with that trace."""
     out, spec, ctrl = job
-    # The C stays within the a priori round-off bound of verify.roundoff_bound (4.2e-9
-    # relative) but not within verify_c's fixed double tolerance of 1e-12 on this trace
-    # (``passed`` False): measured 1.1e-12 over the first 1.5 s and 7.2e-12 over 6 s, relative
-    # to the peak |u| = 12 V (8.7e-11 V at t = 3.1 s with no limit active: the state's
-    # rounding, ~5e-12 on the disturbance-derivative estimates, times the law's gains of
-    # ~200). On record_trace's default trace (the job's --verify, a reference step at 30 %)
-    # it is 1.1e-15 and passes (test_the_job_writes_a_tracking_c_package...).
+    # The C stays within the a priori round-off bound of the step on this trace (verify_c's
+    # verdict): measured 1.1e-12 over the first 1.5 s and 7.2e-12 over 6 s, relative to the
+    # peak |u| = 12 V (8.7e-11 V at t = 3.1 s with no limit active: the state's rounding,
+    # ~5e-12 on the disturbance-derivative estimates, times the law's gains of ~200). A fixed
+    # tolerance of 1e-12 would fail here, and its verdict moved with numpy's BLAS kernel.
     v = verify_c(ctrl, tmp_path / "c", name="servo", trace=_replay(ctrl, servo_run, 6000),
                  cflags=STRICT + " -O2")
     print(f"C vs Python on 6 s of simulate's samples: max rel {v.max_rel_diff:.3g}, bound "
@@ -178,7 +177,7 @@ def test_the_c_step_fed_simulate_measurements_agrees_with_python(job, servo_run,
     assert v.steps == 6000 and np.all(v.c.rc == 0)
     assert np.all(np.abs(v.c.u - v.trace.u) <= v.bound_u)
     assert np.all(np.abs(v.c.eta - v.trace.eta_next) <= v.bound_eta)
-    assert v.max_rel_diff <= 1e-10
+    assert v.passed and v.max_rel_diff <= v.tolerance_rel < 1e-6
     assert np.max(np.abs(v.trace.ref)) == RHO  # the trace had the reference step
 
 

@@ -272,7 +272,7 @@ def test_generated_c_agrees_with_python_over_1000_steps(which, pred, eso, sample
     assert "#define DOBP_OSC_NX 16" in header
     print(f"\n{ctrl.method}: C vs Python max abs {v.max_abs_diff:.3g}, max rel "
           f"{v.max_rel_diff:.3g}")
-    assert v.passed and v.max_rel_diff <= 1e-12
+    assert v.passed and v.max_rel_diff <= v.tolerance_rel < 1e-6  # the trace's round-off bound
     # the trace drives the plant with u delayed by h: the input that acts on it at sample k
     d = ctrl.delay_samples
     tr = v.trace
