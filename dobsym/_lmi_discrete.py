@@ -121,7 +121,7 @@ class _DiscreteProblem(_Problem):
             L=L, eigenvalues=eig, requested=None, method="lmi", alpha=sol.alpha,
             delta=sol.delta, P=0.5 * (P + P.T), Y=Y, K=self.K, region=self.region,
             status=sol.status, margins=sol.margins, scaling=T, search=search, Ts=Ts,
-            form=self.form)
+            form=self.form, solver=sol.solver, attempt=sol.attempt)
 
 
 def _check_region(region: object) -> LMIRegion:

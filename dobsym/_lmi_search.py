@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NoReturn, cast
 
 import numpy as np
@@ -20,7 +21,45 @@ if TYPE_CHECKING:
     from .lmi import _Problem, _Solved
     from .observer import ESO
 
-__all__ = ["_fail", "_initial_scalings", "_search_delta", "_solve", "_value"]
+__all__ = ["ATTEMPTS", "RECHECK_FACTOR", "_Attempt", "_fail", "_initial_scalings",
+           "_recheck_tol", "_search_delta", "_solve", "_value"]
+
+
+@dataclass(frozen=True)
+class _Attempt:
+    """One solver setting of the fallback chain of :func:`lmi_observer_gain`."""
+
+    label: str
+    solver: str
+    options: dict
+    #: strictness margin of (3.20a), (3.20c) and P > 0 in scaled units: a first-order solver
+    #: (SCS) stops with residuals of ~1e-6, so it is asked for a margin that survives them
+    strictness: float = 1e-8
+
+
+#: The solver settings tried, in order, on each LMI solve whose answer fails the re-check:
+#: Clarabel with its defaults (a rescaled problem is tried with these first, see
+#: :func:`dobsym._lmi_search._attempt_chain`), Clarabel with tighter tolerances, then SCS
+#: (the second solver that cvxpy ships).
+ATTEMPTS = (
+    _Attempt("clarabel", "CLARABEL", {}),
+    _Attempt("clarabel, tight tolerances", "CLARABEL",
+             {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
+              "tol_ktratio": 1e-8, "max_iter": 400}),
+    _Attempt("scs", "SCS", {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 50_000},
+             strictness=1e-4),
+)
+
+#: Re-check margin: a computed eigenvalue of a symmetric LMI block M is trusted to within
+#: RECHECK_FACTOR * dim * eps * ||M||_2 (a backward-stable eigensolver errs by O(dim eps ||M||));
+#: (3.20a) and (3.20c) are accepted only when they hold by more than that.
+RECHECK_FACTOR = 16.0
+
+
+def _recheck_tol(eigs: np.ndarray) -> float:
+    """The round-off margin of the re-check for a symmetric block with eigenvalues ``eigs``."""
+    return RECHECK_FACTOR * eigs.size * float(np.finfo(float).eps) * float(np.max(np.abs(eigs)))
+
 
 
 def _initial_scalings(eso: ESO, K: np.ndarray, omega0: float) -> list[np.ndarray]:
@@ -42,21 +81,23 @@ def _initial_scalings(eso: ESO, K: np.ndarray, omega0: float) -> list[np.ndarray
     return [t / math.exp(float(np.mean(np.log(t)))) for t in out]
 
 
-def _search_delta(prob: _Problem, attempt: Callable[[float], _Solved | None],
+def _search_delta(prob: _Problem, attempt: Callable[..., _Solved | None],
                   scalings: list[np.ndarray], dmax: float, statuses: list[str]) -> _Solved:
     """The delta search of :func:`lmi_observer_gain` (Remark 3.1): maximize alpha delta over
     delta in (0, dmax) on a geometric grid of 6 points, then by a bounded Brent search on
     log(delta) between the neighbours of the best one; the best solve, refined once.
 
-    ``attempt(delta)`` solves (3.20) at the current scaling of ``prob`` (recording the try);
-    DesignError or SolverError (from the ``statuses`` of the failed solves) when none solves.
+    ``attempt(delta, full=True)`` solves (3.20) from the current scaling of ``prob`` through
+    the fallback chain of :func:`_attempt_chain` (``full=False``: Clarabel at that scaling
+    only, as the probes of the candidate scalings do), recording the try; DesignError or
+    SolverError (from the ``statuses`` of the failed solves) when none solves.
     """
     grid = dmax * np.array([1e-3, 1e-2, 0.05, 0.15, 0.35, 0.7])
     # probe each candidate scaling at a small delta; keep the one certifying the largest alpha
     probes = []
     for T in scalings:
         prob.set_scaling(T)
-        s = attempt(float(grid[1]))
+        s = attempt(float(grid[1]), full=False)
         if s is not None:
             probes.append(s)
     if probes:
@@ -101,42 +142,70 @@ def _value(x: Any) -> np.ndarray:
 
 
 def _fail(statuses: list[str], where: str) -> NoReturn:
-    if statuses and all(s.startswith("infeasible") for s in statuses):
+    bare = [s.split(": ", 1)[-1] for s in statuses]  # "<attempt>: <status>"
+    if bare and all(s.startswith("infeasible") for s in bare):
         raise DesignError(f"the LMIs (3.20a)-(3.20c) of Lemma 3.4.1 are infeasible for {where}"
                           " (try a larger region, a smaller delta or a lower r)")
-    if "infeasible" in statuses:
+    if "infeasible" in bare:
         raise DesignError(f"the LMIs (3.20a)-(3.20c) of Lemma 3.4.1 are infeasible for {where};"
                           f" solver statuses: {sorted(set(statuses))}")
-    raise SolverError(f"Clarabel found no verified solution of (3.20a)-(3.20c) for {where}; "
-                      f"statuses: {sorted(set(statuses))}", status=statuses[-1] if statuses
-                      else None)
+    raise SolverError(f"no solver attempt (rescaled problem, tight Clarabel, SCS) found a "
+                      f"solution of (3.20a)-(3.20c) that passes the re-check for {where}; "
+                      f"attempts: {sorted(set(statuses))}",
+                      status=bare[-1] if bare else None)
+
+
+def _attempt_chain(prob: _Problem, delta: float, scalings: list[np.ndarray],
+                   statuses: list[str], *, full: bool = True) -> _Solved | None:
+    """One re-checked solve of ``prob`` at ``delta``, or None: Clarabel at the current
+    scaling, then under each other candidate scaling (the rescaled problem), then Clarabel
+    with tight tolerances and SCS, each from the current scaling on (:data:`ATTEMPTS`). An
+    infeasibility certificate ends the chain. Every failed attempt's reason is appended to
+    ``statuses``; the scaling of ``prob`` is left as it was. ``full=False``: the first
+    attempt only."""
+    T0 = prob.T.copy()
+    others = [T for T in scalings
+              if T.shape != T0.shape or not np.allclose(T, T0, rtol=1e-12, atol=0.0)]
+    chain: list[tuple[np.ndarray, _Attempt, str]] = []
+    for att in ATTEMPTS:
+        chain += [(T0, att, att.label)]
+        chain += [(T, att, att.label if att is not ATTEMPTS[0] else "clarabel, rescaled")
+                  for T in others]
+    if not full:
+        chain = chain[:1]
+    try:
+        for T, att, label in chain:
+            prob.set_scaling(T)
+            out = prob.solve(delta, att)
+            if not isinstance(out, str):
+                out.attempt = label
+                return out
+            statuses.append(f"{label}: {out}")
+            if out.startswith("infeasible") and not out.startswith("infeasible_inaccurate"):
+                return None  # a certificate of infeasibility: no other setting can help
+        return None
+    finally:
+        prob.set_scaling(T0)
 
 
 def _solve(prob: _Problem, scalings: list[np.ndarray], delta: float | None,
            dmax: float) -> tuple[_Solved, tuple[tuple[float, float], ...]]:
     """The best verified solve of ``prob`` and every (delta, alpha) tried: at the given
-    ``delta`` (the first scaling that solves, refined), or the search over (0, ``dmax``) of
-    :func:`_search_delta`. DesignError / SolverError (from the statuses) when none solves."""
+    ``delta`` (:func:`_attempt_chain` from the first scaling, refined), or the search over
+    (0, ``dmax``) of :func:`_search_delta`. DesignError / SolverError (from the statuses)
+    when none solves."""
     search: list[tuple[float, float]] = []
     statuses: list[str] = []
 
-    def attempt(d: float) -> _Solved | None:
-        out = prob.solve(d)
-        if isinstance(out, str):
-            statuses.append(out)
-            search.append((d, 0.0))
-            return None
-        search.append((d, out.alpha))
+    def attempt(d: float, full: bool = True) -> _Solved | None:
+        out = _attempt_chain(prob, d, scalings, statuses, full=full)
+        search.append((d, 0.0 if out is None else out.alpha))
         return out
 
     if delta is None:
         return _search_delta(prob, attempt, scalings, dmax, statuses), tuple(search)
-    sol = None
-    for T in scalings:
-        prob.set_scaling(T)
-        sol = attempt(delta)
-        if sol is not None:
-            break
+    prob.set_scaling(scalings[0])
+    sol = attempt(delta)
     if sol is None:
         _fail(statuses, f"delta = {delta:g}")
     return prob.refine(sol), tuple(search)

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._lmi_search import _initial_scalings, _solve, _value
+from ._lmi_search import ATTEMPTS, _Attempt, _initial_scalings, _recheck_tol, _solve, _value
 from ._validation import as_matrix, check_instance, check_positive
 from .errors import ArgumentTypeError, DesignError, ModelError, OptionError
 from .observer import ESO, ObserverGain
@@ -289,7 +289,13 @@ class ObserverLMI(ObserverGain):
     method : str
         ``"lmi"``.
     status : str
-        Clarabel's status of the solve that produced the result ("optimal").
+        The solver's status of the accepted solve. Any status is accepted ("optimal",
+        "optimal_inaccurate", ...) when the re-check holds: the re-check, not the status,
+        decides (see :func:`lmi_observer_gain`, Notes).
+    solver, attempt : str
+        Which solver (``"CLARABEL"`` or ``"SCS"``) and which attempt of the fallback chain gave
+        the answer: ``"clarabel"`` (default settings, first scaling), ``"clarabel, rescaled"``
+        (another candidate scaling), ``"clarabel, tight tolerances"`` or ``"scs"``.
     margins : dict
         Eigenvalue margins of the assembled LMIs in the solver's (scaled) coordinates:
         ``"3.20a"`` = lambda_max (<= 0), ``"3.20b"`` = lambda_min (>= 0), ``"3.20c"`` =
@@ -313,6 +319,8 @@ class ObserverLMI(ObserverGain):
     margins: dict = field(repr=False)
     scaling: np.ndarray = field(repr=False)
     search: tuple = field(repr=False, default=())
+    solver: str = "CLARABEL"
+    attempt: str = "clarabel"
 
     @property
     def alpha_delta(self) -> float:
@@ -335,6 +343,8 @@ class _Solved:
     status: str
     margins: dict
     T: np.ndarray
+    solver: str = "CLARABEL"
+    attempt: str = "clarabel"
 
 
 class _Problem:
@@ -346,7 +356,7 @@ class _Problem:
     map solutions one-to-one, with the same delta and the same eigenvalues.
     """
 
-    EPS = 1e-8  # strictness margin of (3.20a), (3.20c) and P > 0 in scaled units
+    EPS = 1e-8  # default strictness margin of (3.20a), (3.20c) and P > 0 (scaled units)
 
     def __init__(self, eso: ESO, K: np.ndarray, region: LMIRegion) -> None:
         import cvxpy as cp
@@ -362,10 +372,11 @@ class _Problem:
         self.P = cp.Variable((l, l), symmetric=True)
         self.Y = cp.Variable((l, p))
         self.a = cp.Variable()
+        self.e = cp.Parameter(nonneg=True, value=self.EPS)
         PA = self.P @ self.As - self.Y @ self.Cs
         La = self._dissipation(self.P, PA, self.Bs, self.d, cp.bmat)
         Lc = cp.kron(self.N, self.P) + cp.kron(self.M, PA) + cp.kron(self.M.T, PA.T)
-        e = self.EPS
+        e = self.e
         cons = [0.5 * (La + La.T) << -e * np.eye(La.shape[0]),
                 self.P - self.a * self.G >> 0,
                 0.5 * (Lc + Lc.T) << -e * np.eye(Lc.shape[0])]
@@ -396,21 +407,28 @@ class _Problem:
         G = Ks.T @ Ks
         self.G.value = 0.5 * (G + G.T)
 
-    def solve(self, delta: float) -> _Solved | str:
-        """A verified solution, or the reason there is none (a status string)."""
+    def solve(self, delta: float, attempt: _Attempt = ATTEMPTS[0]) -> _Solved | str:
+        """A re-checked solution at the current scaling with one solver setting, or the
+        reason there is none (the solver's status, or ``"<status>, not verified"`` when the
+        answer failed the re-check)."""
         import cvxpy as cp
 
         self.d.value = delta
+        self.e.value = attempt.strictness
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # "solution may be inaccurate"
-                self.prob.solve(solver="CLARABEL")
+                self.prob.solve(solver=attempt.solver, **attempt.options)
         except cp.error.SolverError:
             return "solver_error"
         status = str(self.prob.status)
-        if status != "optimal":
+        if self.P.value is None or self.Y.value is None or status.startswith("infeasible"):
             return status
-        return self._verify(delta, status)
+        out = self._verify(delta, status)
+        if isinstance(out, str):
+            return f"{status}, {out.replace('_', ' ')}"
+        out.solver, out.attempt = attempt.solver, attempt.label
+        return out
 
     def _dissipation(self, P: Any, PA: Any, B: Any, delta: Any,
                      bmat: Callable[[list], Any]) -> Any:
@@ -444,14 +462,18 @@ class _Problem:
         a_s = 1.0 / float(np.max(np.linalg.eigvalsh(W.T @ W)))
         Ls = np.linalg.solve(Ps, Ys)
         eig = np.linalg.eigvals(self._error_matrix(self.T[:, None] * Ls / self.c))
+        ea = np.linalg.eigvalsh(0.5 * (La + La.T))
+        ec = np.linalg.eigvalsh(0.5 * (Lc + Lc.T))
         margins = {
-            "3.20a": float(np.max(np.linalg.eigvalsh(0.5 * (La + La.T)))),
+            "3.20a": float(np.max(ea)),
             "3.20b": float(np.min(np.linalg.eigvalsh(Ps - a_s * _value(self.G)))),
-            "3.20c": float(np.max(np.linalg.eigvalsh(0.5 * (Lc + Lc.T)))),
+            "3.20c": float(np.max(ec)),
             "P": float(np.min(np.linalg.eigvalsh(Ps))),
             "region": float(min(self.region.margin(z) for z in eig)),
         }
-        if (margins["3.20a"] > 0 or margins["3.20c"] >= self._region_slack(Ps)
+        # accepted only with a margin above the re-check's own round-off (RECHECK_FACTOR)
+        if (margins["3.20a"] > -_recheck_tol(ea)
+                or margins["3.20c"] >= self._region_slack(Ps) - _recheck_tol(ec)
                 or margins["region"] <= 0):
             return "not_verified"
         return _Solved(a_s * self.rho / self.kappa**2, delta, Ps, Ys, status, margins,
@@ -483,7 +505,7 @@ class _Problem:
         return ObserverLMI(L=L, eigenvalues=eig, requested=None, method="lmi", alpha=sol.alpha,
                            delta=sol.delta, P=0.5 * (P + P.T), Y=Y, K=self.K,
                            region=self.region, status=sol.status, margins=sol.margins,
-                           scaling=T, search=search)
+                           scaling=T, search=search, solver=sol.solver, attempt=sol.attempt)
 
     def rho_of(self, T: np.ndarray) -> float:
         As = self.eso.A * T[None, :] / T[:, None]
@@ -532,9 +554,17 @@ def lmi_observer_gain(
     normalized to unit norm and B_bar_1 is scaled so that ||B_s||^2 = ||A_s|| (rescalings of
     y, of alpha and of P). T starts from the diagonal of the Lyapunov matrix of a reference
     observer (all poles at the middle of the region), and is then refined by equilibrating
-    the solver's P_s (T <- T diag(P_s)^-1/2) and solving again. Only "optimal" solves count;
-    each is re-checked by the eigenvalues of the assembled LMIs, and alpha is certified as
-    1 / lambda_max(K P^-1 K^T).
+    the solver's P_s (T <- T diag(P_s)^-1/2) and solving again.
+
+    Re-check, not status. Every answer, whatever the solver's status ("optimal",
+    "optimal_inaccurate", ...), is re-checked on the eigenvalues of the assembled LMIs
+    (3.20a) and (3.20c) and of P, and alpha is certified as 1 / lambda_max(K P^-1 K^T). The
+    stated margin: each LMI must hold by more than 16 dim eps ||M||_2 (the eigensolver's own
+    round-off, ``RECHECK_FACTOR``), P must have a Cholesky factor and the eigenvalues of
+    A_bar - L C_bar must lie inside the region. An answer that fails is refused whatever its
+    status, and the next attempt is taken: the problem under another candidate scaling,
+    Clarabel with tighter tolerances, then SCS (``ATTEMPTS``); an infeasibility certificate
+    ends the chain. The result records the accepted ``status``, ``solver`` and ``attempt``.
 
     Returns
     -------
@@ -554,8 +584,8 @@ def lmi_observer_gain(
         on a region unbounded on the left, or a region in the closed right half-plane (no
         decay rate delta > 0 exists there).
     SolverError
-        Clarabel failed or returned a solution it marks inaccurate, or one that fails the
-        numerical re-check; ``status`` carries the reason.
+        No attempt of the chain gave an answer that passes the re-check; ``status`` carries
+        the last reason and the message every attempt's.
 
     Examples
     --------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import _roundoff
 import numpy as np
 import pytest
 import scipy.integrate
@@ -13,6 +14,8 @@ import dobsym
 from dobsym import ESO, DesignError, DisturbedModel, SolverError, lmi_observer_gain
 from dobsym.errors import ArgumentTypeError, OptionError
 from dobsym.lmi import Disk, HalfPlane, Intersection, LMIRegion, ObserverLMI, Sector
+
+ATTEMPT_LABELS = ("clarabel", "clarabel, rescaled", "clarabel, tight tolerances", "scs")
 
 # thesis Sec. 3.6.1: the glucose ESO gain from Lemma 3.4.1, disk of radius 0.5 at the origin
 L_GLUCOSE_THESIS = np.array([2.55e-9, -4.34e-9, 1.34e-9, 0.935, 0.497, 0.157, 0.0255])
@@ -29,7 +32,9 @@ def _certify(eso: ESO, res: ObserverLMI) -> None:
     """
     P, Y, a, d = res.P, res.Y, res.alpha, res.delta
     l, q = eso.l, eso.q
-    assert res.status == "optimal"
+    # the solver's status does not decide (it moves with round-off: "optimal" on one CPU,
+    # "optimal_inaccurate" on another); this independent re-check does
+    assert res.attempt in ATTEMPT_LABELS and res.solver in ("CLARABEL", "SCS")
     assert a > 0 and d > 0
     np.testing.assert_allclose(P, P.T, rtol=0, atol=1e-12 * np.max(np.abs(P)))
     np.testing.assert_allclose(np.linalg.solve(P, Y), res.L, rtol=1e-6,
@@ -310,3 +315,77 @@ def test_error_kinds():
         lmi_observer_gain(eso, [[1, 0]], "disk", delta=1.0)
     with pytest.raises(ArgumentTypeError, match="eso must be an ESO"):
         lmi_observer_gain("eso", [[1, 0]], Disk(-5, 4), delta=1.0)
+
+
+# --- answers judged by their re-check, not their status ----------------------------------------
+
+def _readme_motor(seed: int | None = None) -> DisturbedModel:
+    # The README's DC motor (not in the thesis): J = 0.01, b = 0.1, K = 0.01, R = 1, L = 0.5;
+    # load torque and a voltage disturbance; angle and current measured. With clarabel 0.11
+    # every delta of the search used to end "optimal_inaccurate" on an AMD EPYC and the design
+    # was refused, whatever the BLAS kernel.
+    G = DisturbedModel(A=[[0, 1, 0], [0, -10, 1], [0, -0.02, -2]], Bu=[[0], [0], [2]],
+                       Bw=[[0, 0], [-100, 0], [0, 2]], Cy=[[1, 0, 0], [0, 0, 1]])
+    return G if seed is None else _roundoff.perturbed_model(G, seed)
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize("seed", [None, 1, 2])
+def test_dc_motor_gets_a_certified_gain_also_with_perturbed_data(seed):
+    G = _readme_motor(seed)
+    design = dobsym.dobc(G, 1e-3, r=1)
+    eso = ESO(G, 1)
+    res = lmi_observer_gain(eso, design.K, Disk(0, 60))
+    _certify(eso, res)
+    print(f"seed {seed}: delta {res.delta:.4g}, alpha {res.alpha:.4g}, status {res.status}, "
+          f"{res.solver} ({res.attempt}); margins {res.margins}")
+    assert 0 < res.delta < 60
+
+
+def _corrupt_solves(monkeypatch, which):
+    """Make every cvxpy solve by a solver in ``which`` return P = -P with status "optimal":
+    an answer that the re-check must refuse whatever its status."""
+    import cvxpy as cp
+
+    real = cp.Problem.solve
+    calls = []
+
+    def solve(self, *args, **kw):
+        out = real(self, *args, **kw)
+        solver = kw.get("solver")
+        calls.append(solver)
+        if solver in which:
+            for v in self.variables():
+                if v.value is not None and v.ndim == 2 and v.shape[0] == v.shape[1]:
+                    v.value = -v.value
+            self._status = "optimal"
+        return out
+
+    monkeypatch.setattr(cp.Problem, "solve", solve)
+    return calls
+
+
+def test_an_answer_failing_the_recheck_is_refused_whatever_its_status(monkeypatch):
+    G = DisturbedModel(A=[[0, 1], [0, 0]], Bu=[0, 1], Bw=[0, 1], Cy=[1, 0])
+    eso = ESO(G, 1)
+    calls = _corrupt_solves(monkeypatch, ("CLARABEL", "SCS"))
+    with pytest.raises(SolverError, match="passes the re-check") as err:
+        lmi_observer_gain(eso, np.eye(4), Disk(-5, 4), delta=0.5)
+    # every attempt was taken before refusing: Clarabel, tight Clarabel and SCS, each under
+    # the three candidate scalings
+    assert calls == ["CLARABEL"] * 6 + ["SCS"] * 3
+    assert "optimal, not positive definite" in str(err.value) and "scs:" in str(err.value)
+
+
+def test_the_result_names_the_attempt_that_gave_it(monkeypatch):
+    G = DisturbedModel(A=[[0, 1], [0, 0]], Bu=[0, 1], Bw=[0, 1], Cy=[1, 0])
+    eso = ESO(G, 1)
+    plain = lmi_observer_gain(eso, np.eye(4), Disk(-5, 4), delta=0.5)
+    _certify(eso, plain)
+    assert plain.solver == "CLARABEL" and plain.attempt == "clarabel"
+    calls = _corrupt_solves(monkeypatch, ("CLARABEL",))  # every Clarabel answer is refused
+    res = lmi_observer_gain(eso, np.eye(4), Disk(-5, 4), delta=0.5)
+    _certify(eso, res)
+    assert res.solver == "SCS" and res.attempt == "scs" and "SCS" in calls
+    # SCS's answer certifies about the same alpha as Clarabel's
+    assert res.alpha == pytest.approx(plain.alpha, rel=1e-3)
