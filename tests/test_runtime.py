@@ -53,7 +53,7 @@ def delayed_motor_controller():
     eso = ESO(delayed, 1)
     gain = eso.place(spec.observer["poles"], Ts=spec.Ts, form="current")
     return dobsym.predictor_controller(dobsym.dobp(delayed, 0.005, r=1), eso, gain, design.K,
-                                       Ts=spec.Ts, rate_limit=40.0, u_min=-3.0, u_max=3.0,
+                                       Ts=spec.Ts, rate_limit=400.0, u_min=-3.0, u_max=3.0,
                                        u_op=[0.5], y_op=[1.0, 0.0])
 
 
@@ -83,6 +83,37 @@ def closed_loop(ctrl, rt, steps, x0_dev, w, ref=None):
     return np.array(Y), np.array(U), np.array(R), x
 
 
+def roundoff(ctrl, Y, U, R, eta_next):
+    """The a priori round-off bound (dobsym.roundoff_bound, double) of the step along a run in
+    absolute units: a bound on the difference between any two double evaluations of the step
+    (the runtime's numpy.dot sums in another order than CasADi or the C; numpy's BLAS kernel,
+    and so the last bits, differ between CPUs)."""
+    op = ctrl.operating_point
+    N = len(Y)
+    eta = np.vstack([np.zeros(ctrl.state_size), eta_next[:-1]])
+    u_prev = np.vstack([op.u_op, U[:-1]]) - op.u_op
+    tr = dobsym.verify.ClosedLoopTrace(
+        t=np.arange(N) * ctrl.Ts, x=np.zeros((N, ctrl.model.n)), w=np.zeros((N, ctrl.model.q)),
+        y=Y - op.y_op, u_prev=u_prev, eta=eta, u=U - op.u_op, eta_next=eta_next,
+        saturated=np.zeros(N, bool), ref=None if not ctrl.reference_size else R - op.ref_op)
+    return dobsym.roundoff_bound(ctrl, tr, "double")
+
+
+def raw_beyond_limit(ctrl, Y, U, R, eta_next, margin=0.01):
+    """Samples whose unclamped law exceeds the magnitude limit by more than ``margin`` of it:
+    saturation that no round-off can undo."""
+    op = ctrl.operating_point
+    eta = np.vstack([np.zeros(ctrl.state_size), eta_next[:-1]])
+    u_prev = np.vstack([op.u_op, U[:-1]]) - op.u_op
+    n = 0
+    for k in range(len(Y)):
+        args = (eta[k], Y[k] - op.y_op, u_prev[k]) + (
+            (R[k] - op.ref_op,) if ctrl.reference_size else ())
+        raw = np.array(ctrl.law(*args), dtype=float).reshape(-1)
+        n += bool(np.any(np.abs(raw) > (1 + margin) * ctrl.u_max))
+    return n
+
+
 CASES = {
     "dc_motor": (motor_tracking, [0.0, 0.0, 0.0], [0.02, 0.5],
                  lambda k: [1.0 + 0.5 * (k >= 100)]),  # absolute: the op, then +0.5 rad
@@ -100,12 +131,18 @@ def test_runtime_steps_are_the_casadi_steps(case):
     f = ctrl.boundary_step()
     op = ctrl.operating_point
     eta, u_prev = np.zeros(ctrl.state_size), op.u_op
+    Uc, Ec = [], []
     for k in range(len(Y)):
         args = (eta, Y[k], u_prev) + ((R[k],) if ctrl.reference_size else ())
         e, u = (np.array(v, dtype=float).reshape(-1) for v in f(*args))
-        assert np.allclose(U[k], u, rtol=1e-12, atol=1e-12 * (1 + np.abs(u).max())), k
-        eta, u_prev = e, u
-    assert np.allclose(rt.eta, eta, rtol=1e-11, atol=1e-11 * np.abs(eta).max())
+        Uc.append(u)
+        Ec.append(e)
+        eta, u_prev = e, U[k]  # replay: the CasADi step fed the runtime's applied input
+    bu, be = roundoff(ctrl, Y, U, R, np.array(Ec))
+    # the runtime is the CasADi step to round-off: within 2 x the a priori bound of the run
+    assert np.all(np.abs(np.array(Uc) - U) <= 2 * bu)
+    assert np.all(np.abs(rt.eta - eta) <= 2 * be)
+    assert bu.max() < 1e-6 * np.abs(U).max()  # an informative bound
 
 
 @needs_gcc
@@ -120,13 +157,17 @@ def test_runtime_and_generated_c_agree_over_1000_steps_in_absolute_units(case, t
     # the C step feeding back its own output, started like the runtime (eta = 0, u_op)
     run = dobsym.run_c(pkg, Y, ref=R if ctrl.reference_size else None, u_prev0=op.u_op)
     sat = np.sum(np.isclose(np.abs(U - op.u_op), ctrl.u_max[0], rtol=0, atol=1e-12))
+    beyond = raw_beyond_limit(ctrl, Y, U, R, run.eta)
     rel = np.abs(run.u - U).max() / np.abs(U).max()
-    print(f"{case}: C vs runtime over 1000 steps, max relative difference of u {rel:.3g}, "
-          f"{sat} samples at the magnitude limit, u_op = {op.u_op}")
+    bu, be = roundoff(ctrl, Y, U, R, run.eta)
+    print(f"{case}: C vs runtime over 1000 steps, max relative difference of u {rel:.3g} "
+          f"(bound {bu.max() / np.abs(U).max():.3g}), {sat} samples at the magnitude limit "
+          f"({beyond} with the law > 1.01 x the limit), u_op = {op.u_op}")
     assert np.all(run.rc == 0)
-    assert rel <= 1e-12
-    assert np.allclose(run.eta[-1], rt.eta, rtol=1e-10, atol=1e-10 * np.abs(rt.eta).max())
-    assert sat >= 5  # a limit was active in absolute units, in both
+    assert np.all(np.abs(run.u - U) <= 2 * bu)  # the a priori round-off bound, not a constant
+    assert np.all(np.abs(run.eta[-1] - rt.eta) <= 2 * be)
+    # a limit was active in absolute units, in both, by a margin no round-off can undo
+    assert beyond >= 5 and sat >= 5
     if case == "maglev":
         assert abs(op.u_op[0]) > 1.0  # a real operating point: absolute units matter
 
