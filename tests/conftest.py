@@ -15,7 +15,36 @@ import pytest  # noqa: E402
 
 matplotlib.use("Agg")
 
+import _roundoff  # noqa: E402
+
 import dobsym  # noqa: E402
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--roundoff", type=int, default=None, metavar="SEED",
+        help="perturb the matrices of every DisturbedModel by seeded relative round-off "
+             "(1e-14; tests/_roundoff.py): run as pytest -m numerics --roundoff 1")
+
+
+def pytest_configure(config):
+    seed = config.getoption("--roundoff")
+    if seed is not None:
+        _roundoff.install(seed)
+
+
+def pytest_report_header(config):
+    seed = _roundoff.active_seed()
+    lines = [f"dobsym round-off harness: {'off' if seed is None else f'seed {seed}, 1e-14'}"]
+    try:
+        from threadpoolctl import threadpool_info
+
+        for lib in threadpool_info():
+            lines.append(f"BLAS: {lib.get('internal_api')} {lib.get('version')} "
+                         f"kernel {lib.get('architecture')} ({lib.get('num_threads')} threads)")
+    except ImportError:
+        pass
+    return lines
 
 
 @pytest.fixture(scope="session", autouse=True)
