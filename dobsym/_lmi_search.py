@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from .observer import ESO
 
 __all__ = ["ATTEMPTS", "RECHECK_FACTOR", "_Attempt", "_fail", "_initial_scalings",
-           "_recheck_tol", "_search_delta", "_solve", "_value"]
+           "_negative_definite", "_search_delta", "_solve", "_value"]
 
 
 @dataclass(frozen=True)
@@ -46,20 +46,26 @@ ATTEMPTS = (
     _Attempt("clarabel, tight tolerances", "CLARABEL",
              {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
               "tol_ktratio": 1e-8, "max_iter": 400}),
-    _Attempt("scs", "SCS", {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 50_000},
+    _Attempt("scs", "SCS", {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iters": 20_000},
              strictness=1e-4),
 )
 
-#: Re-check margin: a computed eigenvalue of a symmetric LMI block M is trusted to within
-#: RECHECK_FACTOR * dim * eps * ||M||_2 (a backward-stable eigensolver errs by O(dim eps ||M||));
-#: (3.20a) and (3.20c) are accepted only when they hold by more than that.
+#: Re-check margin: a symmetric LMI block M is first congruence-scaled by D = |diag M|^-1/2
+#: (inertia is invariant under congruence, and the scaled block has a unit diagonal, so its
+#: eigenvalues are computed to O(dim eps) absolutely); it is then accepted as negative definite
+#: only when its largest scaled eigenvalue is below -RECHECK_FACTOR * dim * eps * ||D M D||_2.
 RECHECK_FACTOR = 16.0
 
 
-def _recheck_tol(eigs: np.ndarray) -> float:
-    """The round-off margin of the re-check for a symmetric block with eigenvalues ``eigs``."""
-    return RECHECK_FACTOR * eigs.size * float(np.finfo(float).eps) * float(np.max(np.abs(eigs)))
-
+def _negative_definite(M: np.ndarray) -> bool:
+    """Whether the symmetric block ``M`` is certified negative definite by its Jacobi-scaled
+    eigenvalues, with the round-off margin of :data:`RECHECK_FACTOR`."""
+    S = 0.5 * (M + M.T)
+    d = np.abs(np.diag(S))
+    d = 1.0 / np.sqrt(np.where(d > 0, d, 1.0))
+    eig = np.linalg.eigvalsh(d[:, None] * S * d[None, :])
+    tol = RECHECK_FACTOR * eig.size * float(np.finfo(float).eps) * float(np.max(np.abs(eig)))
+    return bool(np.max(eig) < -tol)
 
 
 def _initial_scalings(eso: ESO, K: np.ndarray, omega0: float) -> list[np.ndarray]:
@@ -89,8 +95,10 @@ def _search_delta(prob: _Problem, attempt: Callable[..., _Solved | None],
 
     ``attempt(delta, full=True)`` solves (3.20) from the current scaling of ``prob`` through
     the fallback chain of :func:`_attempt_chain` (``full=False``: Clarabel at that scaling
-    only, as the probes of the candidate scalings do), recording the try; DesignError or
-    SolverError (from the ``statuses`` of the failed solves) when none solves.
+    only), recording the try. The probes, the grid and the Brent search use Clarabel alone;
+    only when no grid point solves is the grid solved again through the whole chain (the
+    rescaled problem, tight Clarabel, SCS). DesignError or SolverError (from the
+    ``statuses`` of the failed solves) when none solves.
     """
     grid = dmax * np.array([1e-3, 1e-2, 0.05, 0.15, 0.35, 0.7])
     # probe each candidate scaling at a small delta; keep the one certifying the largest alpha
@@ -103,10 +111,12 @@ def _search_delta(prob: _Problem, attempt: Callable[..., _Solved | None],
     if probes:
         first = max(probes, key=lambda s: s.alpha)
         prob.set_scaling(first.T)
-        sols: list[_Solved | None] = [first if i == 1 else attempt(float(d))
+        sols: list[_Solved | None] = [first if i == 1 else attempt(float(d), full=False)
                                       for i, d in enumerate(grid)]
     else:
         prob.set_scaling(scalings[0])
+        sols = [None] * len(grid)
+    if all(s is None for s in sols):  # the fallback chain only where Clarabel alone failed
         sols = [attempt(float(d)) for d in grid]
     good = [(s.alpha * s.delta, i) for i, s in enumerate(sols) if s is not None]
     if not good:
@@ -119,7 +129,7 @@ def _search_delta(prob: _Problem, attempt: Callable[..., _Solved | None],
 
     def value(x: float) -> float:
         nonlocal best
-        s = attempt(math.exp(x))
+        s = attempt(math.exp(x), full=False)
         if s is None:
             return 0.0
         if s.alpha * s.delta > best.alpha * best.delta:

@@ -25,7 +25,14 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._lmi_search import ATTEMPTS, _Attempt, _initial_scalings, _recheck_tol, _solve, _value
+from ._lmi_search import (
+    ATTEMPTS,
+    _Attempt,
+    _initial_scalings,
+    _negative_definite,
+    _solve,
+    _value,
+)
 from ._validation import as_matrix, check_instance, check_positive
 from .errors import ArgumentTypeError, DesignError, ModelError, OptionError
 from .observer import ESO, ObserverGain
@@ -472,9 +479,9 @@ class _Problem:
             "region": float(min(self.region.margin(z) for z in eig)),
         }
         # accepted only with a margin above the re-check's own round-off (RECHECK_FACTOR)
-        if (margins["3.20a"] > -_recheck_tol(ea)
-                or margins["3.20c"] >= self._region_slack(Ps) - _recheck_tol(ec)
-                or margins["region"] <= 0):
+        slack = self._region_slack(Ps)
+        lc_ok = _negative_definite(Lc) if slack == 0 else margins["3.20c"] < slack
+        if not _negative_definite(La) or not lc_ok or margins["region"] <= 0:
             return "not_verified"
         return _Solved(a_s * self.rho / self.kappa**2, delta, Ps, Ys, status, margins,
                        self.T.copy())
@@ -559,8 +566,9 @@ def lmi_observer_gain(
     Re-check, not status. Every answer, whatever the solver's status ("optimal",
     "optimal_inaccurate", ...), is re-checked on the eigenvalues of the assembled LMIs
     (3.20a) and (3.20c) and of P, and alpha is certified as 1 / lambda_max(K P^-1 K^T). The
-    stated margin: each LMI must hold by more than 16 dim eps ||M||_2 (the eigensolver's own
-    round-off, ``RECHECK_FACTOR``), P must have a Cholesky factor and the eigenvalues of
+    stated margin: each LMI block, congruence-scaled to a unit diagonal, must be negative
+    definite by more than 16 dim eps times its norm (the eigensolver's own round-off,
+    ``RECHECK_FACTOR``), P must have a Cholesky factor and the eigenvalues of
     A_bar - L C_bar must lie inside the region. An answer that fails is refused whatever its
     status, and the next attempt is taken: the problem under another candidate scaling,
     Clarabel with tighter tolerances, then SCS (``ATTEMPTS``); an infeasibility certificate

@@ -17,6 +17,10 @@ from dobsym.examples.glucose_study import run_study as glucose_study
 from dobsym.examples.maglev_study import MAGLEV_SCENARIOS, rail_sine_velocity, rail_slope_velocity
 from dobsym.examples.maglev_study import run_study as maglev_study
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 # --------------------------------------------------------------------------------------------
 # MAGLEV, Sec. 3.5
 # --------------------------------------------------------------------------------------------

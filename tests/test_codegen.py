@@ -16,8 +16,9 @@ from dobsym import codegen, verify
 from dobsym.examples.glucose_study import GLUCOSE_MEALS, meal_appearance
 from dobsym.observer import ESO
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
-                                reason="needs gcc and make")
+pytestmark = [pytest.mark.numerics,  # C vs Python: also under the round-off harness
+              pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
+                                 reason="needs gcc and make")]
 
 # thesis Sec. 3.5.3: ESO gain of the MAGLEV study, poles "approximately at s = -20"
 MAGLEV_L = np.array([

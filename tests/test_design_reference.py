@@ -26,6 +26,10 @@ from dobsym.cli import example_files, main
 from dobsym.design_schema import load_design_file, parse_design
 from dobsym.verify import ClosedLoopTrace, verify_c
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 CODEGEN = Path(__file__).resolve().parents[1] / "codegen"
 SERVO = CODEGEN / "dc_motor_servo.toml"
 SERVO_TEXT = SERVO.read_text()

@@ -16,6 +16,10 @@ from hypothesis import strategies as st
 import dobsym
 from dobsym import DesignError, DisturbedModel
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 
 def half_ulp(printed: str) -> float:
     """Half a unit in the last printed digit of a number as printed in the thesis."""

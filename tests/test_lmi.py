@@ -15,6 +15,10 @@ from dobsym import ESO, DesignError, DisturbedModel, SolverError, lmi_observer_g
 from dobsym.errors import ArgumentTypeError, OptionError
 from dobsym.lmi import Disk, HalfPlane, Intersection, LMIRegion, ObserverLMI, Sector
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 ATTEMPT_LABELS = ("clarabel", "clarabel, rescaled", "clarabel, tight tolerances", "scs")
 
 # thesis Sec. 3.6.1: the glucose ESO gain from Lemma 3.4.1, disk of radius 0.5 at the origin

@@ -30,6 +30,10 @@ from dobsym.examples.delayed_oscillator_study import (
     reproduce,
 )
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 # --- helpers -----------------------------------------------------------------------------------
 
 

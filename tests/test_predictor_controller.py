@@ -15,6 +15,10 @@ from dobsym import codegen, verify
 from dobsym.examples.delayed_oscillator_study import SEC54_L
 from dobsym.observer import ESO
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 TS = 0.05  # thesis Sec. 5.4: ZOH of period 0.05 s
 H = 0.5  # Dt = h = 0.5 (Table 5.2)
 R = 3  # ESO order of Sec. 5.4

@@ -22,6 +22,10 @@ from dobsym.examples import robustness_glucose as rg
 from dobsym.examples import robustness_maglev as rm
 from dobsym.examples import robustness_study as rs
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 FILES = {f"robustness_{k}.{ext}" for k in ("maglev", "glucose", "tradeoff")
          for ext in ("md", "json")} | {f"fig_robustness_{k}.png" for k in
                                         ("maglev", "glucose", "glucose_fan", "pareto")}
@@ -208,11 +212,17 @@ def test_readme_claim_noise_degrades_r2_more_than_r0(study):
     assert lmi2["pct_below_70_median"] > 90 and lmi2["total_insulin_U_median"] > 1000
     lmi2_clean = _row(rows, observer="lmi", controller="dobc_r2", noise=False)
     assert lmi2_clean["pct_below_70_median"] == pytest.approx(9, abs=0.5)  # README: 9 % -> 97 %
-    assert lmi2["pct_below_70_median"] == pytest.approx(97, abs=0.5)
-    assert lmi2["total_insulin_U_median"] == pytest.approx(2477, abs=1)
-    assert lmi2["min_glucose_fasting_median"] == pytest.approx(1.6, abs=0.05)
+    # The noisy r = 2 LMI run is near-chaotic (noise drives the insulin): its median insulin
+    # was 2477.449 U here, 2477.484 with the model matrices perturbed by 1e-14 (the round-off
+    # harness) and 2475.19 on another CPU, so it is asserted to 2 % (README: "about 2500") and
+    # the fasting minimum only as near zero; its share below 70 moves in steps of 1/289.
+    assert lmi2["pct_below_70_median"] == pytest.approx(97, abs=2)
+    assert lmi2["total_insulin_U_median"] == pytest.approx(2477, rel=0.02)
+    assert lmi2["min_glucose_fasting_median"] < 5.0
     kal2 = _row(rows, observer="kalman", controller="dobc_r2", noise=True)
-    assert kal2["n_below_54"] == 8 < n and kal2["min_glucose_median"] > 50
+    # about half the patients: their median minimum (54.2 mg/dl) sits at the threshold, so the
+    # count (8 of 16 here) can move by a patient or two with round-off
+    assert 4 <= kal2["n_below_54"] <= 12 < n and kal2["min_glucose_median"] > 50
     assert kal2["min_glucose_fasting_median"] == pytest.approx(69, abs=0.5)
     # the fasting night (0-8 h, no meal): noise-free every law stays at 100 mg/dl; with noise
     # the LMI ESO's r = 2 falls below 54 before breakfast, r = 0 stays within 1 mg/dl

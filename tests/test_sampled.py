@@ -32,6 +32,10 @@ from scipy.optimize import linear_sum_assignment
 import dobsym
 from dobsym import ESO, DesignError, DisturbedModel
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 # --- independent constructions ------------------------------------------------------------------
 
 

@@ -12,6 +12,10 @@ import dobsym
 from dobsym.examples import maglev_study, sampled_studies
 from dobsym.examples.delayed_oscillator_study import THESIS_TABLE_5_2
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 
 @pytest.fixture(scope="module")
 def sweep():

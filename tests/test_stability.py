@@ -19,6 +19,10 @@ from dobsym import stability as stab
 from dobsym.errors import ArgumentTypeError, OptionError
 from dobsym.stability import _problem
 
+# floats compared across code paths, SDP solves or study numbers: also run under the
+# round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
+pytestmark = pytest.mark.numerics
+
 cs = importlib.import_module("dobsym.examples.coupled_scalar_study")
 
 L_SEC44 = [[41.0], [400.0]]  # thesis Sec. 4.4.1
