@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -425,3 +426,20 @@ def test_examples_found_from_this_install():
     assert sorted(files) == sorted(EXAMPLES)
     for name, path in files.items():
         assert path.read_text() == (CODEGEN / f"{name}.toml").read_text()
+
+
+@pytest.mark.numerics
+@pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
+                    reason="needs gcc and make")
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_every_shipped_example_verifies_within_its_stated_bound(name, tmp_path, capsys):
+    # dobsym design --example NAME --verify: exit 0 on any CPU; the verdict states the a priori
+    # round-off bound it used (a fixed 1e-12 failed dc_motor_servo under two BLAS kernels)
+    out = tmp_path / name
+    rc, stdout, err = _run(["--example", name, "--out", str(out), "--verify"], capsys)
+    assert rc == 0, err
+    line = next(ln for ln in stdout.splitlines() if "C verified over" in ln)
+    assert "within the a priori round-off bound" in line and "x safety 2" in line, line
+    v = json.loads((out / "design.json").read_text())["verification"]
+    assert v["passed"] and v["max_rel_diff"] <= v["tolerance_rel"] < 1e-6
+    assert v["tolerance_rel"] == pytest.approx(2 * v["bound_rel"])

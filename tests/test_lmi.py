@@ -391,5 +391,6 @@ def test_the_result_names_the_attempt_that_gave_it(monkeypatch):
     res = lmi_observer_gain(eso, np.eye(4), Disk(-5, 4), delta=0.5)
     _certify(eso, res)
     assert res.solver == "SCS" and res.attempt == "scs" and "SCS" in calls
-    # SCS's answer certifies about the same alpha as Clarabel's
-    assert res.alpha == pytest.approx(plain.alpha, rel=1e-3)
+    # SCS, asked for a larger strictness margin (1e-4) at looser tolerances, certifies about
+    # the same alpha as Clarabel (measured 0.6605 vs 0.6625)
+    assert res.alpha == pytest.approx(plain.alpha, rel=0.01)

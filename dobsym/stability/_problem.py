@@ -46,20 +46,27 @@ _E0_OBJECTIVES = ("condition", "lambda_max")
 _FACE = 1e-6
 
 
+#: the solver settings tried in turn when a solve raises: Clarabel, Clarabel at looser
+#: tolerances, then SCS (the second solver cvxpy ships)
+_TRIES = (("CLARABEL", {}), ("CLARABEL", _LOOSE),
+          ("SCS", {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 20_000}))
+
+
 def _clarabel(prob: Any) -> str:
-    """Solve a cvxpy problem with Clarabel; return its status ("solver_error" if both tries fail).
+    """Solve a cvxpy problem with Clarabel; return its status ("solver_error" if every try
+    fails).
 
     Clarabel sometimes stops with NumericalError after converging (the dual residual stalls at
-    ~1e-8 on these badly scaled LMIs); one retry at looser tolerances is then taken, since the
-    re-check, not the solver's status, decides.
+    ~1e-8 on these badly scaled LMIs); a retry at looser tolerances, then SCS, is then taken,
+    since the re-check, not the solver's status, decides.
     """
     import cvxpy as cp
 
-    for opts in ({}, _LOOSE):
+    for solver, opts in _TRIES:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                prob.solve(solver="CLARABEL", **opts)
+                prob.solve(solver=solver, **opts)
             except cp.error.SolverError:
                 continue
         return str(prob.status)
@@ -192,7 +199,9 @@ class _LMIProblem:
         if self.alpha is not None:
             self.z_fix.value = 1.0 / self.alpha
         status = _clarabel(self.prob)
-        vals = self._values() if status in ("optimal", "optimal_inaccurate") else None
+        # any status with values goes to the re-check (check_solution), which decides
+        vals = None if status.startswith("infeasible") or status == "solver_error" \
+            else self._values()
         if vals is None:
             return None, math.nan, status
         v = vals[4]  # the objective (gamma* for "condition") is the merit of the delta search
