@@ -7,7 +7,8 @@ CPUs and OpenBLAS kernels. Instead of changing the machine's BLAS settings (neve
 matrices of every :class:`dobsym.DisturbedModel` perturbed by seeded relative round-off
 (``perturb``: a * (1 + 1e-14 N(0, 1)), about 45 ulp, the size of the differences seen between
 kernels). The perturbation is a function of the matrix's bytes and the seed, so two models
-built from the same data stay bit-identical (comparisons of two code paths on the same model
+built from the same data stay bit-identical, and a matrix is perturbed once (a model built
+from a perturbed model's matrices, e.g. ``model.replace(delay=...)``, keeps them) (comparisons of two code paths on the same model
 keep their meaning). Tests that drive a subprocess (the CLI) are not perturbed.
 """
 
@@ -23,6 +24,10 @@ import dobsym
 ROUNDOFF = 1e-14
 
 _MATRICES = ("A", "Bu", "Bw", "Cy", "Cz")
+
+
+def _digest(a: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(a, dtype=float).tobytes()) ^ hash(a.shape)
 
 
 def perturb(a: np.ndarray, seed: int, rel: float = ROUNDOFF) -> np.ndarray:
@@ -46,12 +51,17 @@ def install(seed: int) -> None:
     if getattr(cls, "_roundoff_seed", None) is not None:
         return
     original = cls.__init__
+    done: set[int] = set()  # digests of matrices this harness produced: never perturbed twice
 
     def __init__(self, *args, **kw):  # type: ignore[no-untyped-def]
         original(self, *args, **kw)
         for k in _MATRICES:
-            a = perturb(getattr(self, k), seed)
+            a = getattr(self, k)
+            if _digest(a) in done:  # already perturbed (model.replace(...), a copy)
+                continue
+            a = perturb(a, seed)
             a.flags.writeable = False
+            done.add(_digest(a))
             object.__setattr__(self, k, a)
 
     cls.__init__ = __init__  # type: ignore[method-assign]

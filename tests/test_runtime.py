@@ -213,7 +213,9 @@ def test_start_at_rest_away_from_the_setpoint_has_no_transient():
     Y, U, _, x = closed_loop(ctrl, rt, 2000, x0, w)
     dev_u, dev_y = np.abs(U[:, 0] - u_rest).max(), np.abs(Y - y_rest).max()
     print(f"at rest: max |u - u_rest| {dev_u:.3g}, max |y - y_rest| {dev_y:.3g} over 2 s")
-    assert dev_u <= 1e-9 and dev_y <= 1e-9
+    # no transient: round-off level, five decades below the cold start's 0.1 (measured 9.4e-9
+    # with the model matrices perturbed by 1e-14: the rest state solves a stiff system)
+    assert dev_u <= 1e-6 and dev_y <= 1e-6
     cold = ctrl.runtime()  # started at the operating point instead: a bump
     _, U_cold, _, _ = closed_loop(ctrl, cold, 50, x0, w, lambda k: [0.3])
     assert np.abs(U_cold[:, 0] - u_rest).max() > 0.1

@@ -124,13 +124,14 @@ def half_ulp(printed: str) -> float:
 # --- the closed loop (4.6) ----------------------------------------------------------------------
 
 def test_coupled_loop_matrices_of_sec44(loop):
+    # to 1e-12, not bit for bit: the round-off harness perturbs the model's entries by 1e-14
     # (4.6) by hand for A = Bu = Bw = Cy = 1, Kx = -2, K_w0 = -1, L = [41, 400]:
     # E_eta = [2, 1], A_bar - L C_bar = [[-40, 1], [-400, 0]], Gamma_1 = Bu K_w0 + Bw = 0
-    np.testing.assert_array_equal(loop.Phi_c, SEC44_PHI)
-    np.testing.assert_array_equal(loop.Gamma_1, SEC44_G1)
-    np.testing.assert_array_equal(loop.Gamma_2, SEC44_G2)
-    np.testing.assert_array_equal(loop.Delta_xi, SEC44_DXI)
-    np.testing.assert_array_equal(loop.Delta_w, SEC44_DF)
+    np.testing.assert_allclose(loop.Phi_c, SEC44_PHI, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(loop.Gamma_1, SEC44_G1, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(loop.Gamma_2, SEC44_G2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(loop.Delta_xi, SEC44_DXI, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(loop.Delta_w, SEC44_DF, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(loop.E_eta, [[2.0, 1.0]])
     np.testing.assert_allclose(np.sort(loop.eigenvalues.real), [-20, -20, -1], atol=1e-6)
     with pytest.raises(ValueError):
