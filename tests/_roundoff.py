@@ -7,9 +7,9 @@ CPUs and OpenBLAS kernels. Instead of changing the machine's BLAS settings (neve
 matrices of every :class:`dobsym.DisturbedModel` perturbed by seeded relative round-off
 (``perturb``: a * (1 + 1e-14 N(0, 1)), about 45 ulp, the size of the differences seen between
 kernels). The perturbation is a function of the matrix's bytes and the seed, so two models
-built from the same data stay bit-identical, and a matrix is perturbed once (a model built
-from a perturbed model's matrices, e.g. ``model.replace(delay=...)``, keeps them) (comparisons of two code paths on the same model
-keep their meaning). Tests that drive a subprocess (the CLI) are not perturbed.
+built from the same data stay bit-identical (comparisons of two code paths on the same model
+keep their meaning), and a matrix is perturbed once (a model built from a perturbed model's
+matrices, e.g. ``model.replace(delay=...)``, keeps them). Tests that drive a subprocess (the CLI) are not perturbed.
 """
 
 from __future__ import annotations
