@@ -9,7 +9,8 @@ matrices of every :class:`dobsym.DisturbedModel` perturbed by seeded relative ro
 kernels). The perturbation is a function of the matrix's bytes and the seed, so two models
 built from the same data stay bit-identical (comparisons of two code paths on the same model
 keep their meaning), and a matrix is perturbed once (a model built from a perturbed model's
-matrices, e.g. ``model.replace(delay=...)``, keeps them). Tests that drive a subprocess (the CLI) are not perturbed.
+matrices, e.g. ``model.replace(delay=...)``, keeps them). Tests that drive a subprocess (the
+CLI) are not perturbed.
 """
 
 from __future__ import annotations
