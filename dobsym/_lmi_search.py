@@ -176,19 +176,16 @@ def _attempt_chain(prob: _Problem, delta: float, scalings: list[np.ndarray],
     T0 = prob.T.copy()
     others = [T for T in scalings
               if T.shape != T0.shape or not np.allclose(T, T0, rtol=1e-12, atol=0.0)]
-    chain: list[tuple[np.ndarray, _Attempt, str]] = []
-    for att in ATTEMPTS:
-        chain += [(T0, att, att.label)]
-        chain += [(T, att, att.label if att is not ATTEMPTS[0] else "clarabel, rescaled")
-                  for T in others]
+    chain = [(T, att) for att in ATTEMPTS for T in [T0, *others]]
     if not full:
         chain = chain[:1]
     try:
-        for T, att, label in chain:
+        for T, att in chain:
             prob.set_scaling(T)
             out = prob.solve(delta, att)
+            label = att.label if T is T0 or att is not ATTEMPTS[0] else "clarabel, rescaled"
             if not isinstance(out, str):
-                out.attempt = label
+                out.attempt = label  # solve names the setting; a rescaled Clarabel says so
                 return out
             statuses.append(f"{label}: {out}")
             if out.startswith("infeasible") and not out.startswith("infeasible_inaccurate"):

@@ -469,12 +469,10 @@ class _Problem:
         a_s = 1.0 / float(np.max(np.linalg.eigvalsh(W.T @ W)))
         Ls = np.linalg.solve(Ps, Ys)
         eig = np.linalg.eigvals(self._error_matrix(self.T[:, None] * Ls / self.c))
-        ea = np.linalg.eigvalsh(0.5 * (La + La.T))
-        ec = np.linalg.eigvalsh(0.5 * (Lc + Lc.T))
         margins = {
-            "3.20a": float(np.max(ea)),
+            "3.20a": float(np.max(np.linalg.eigvalsh(0.5 * (La + La.T)))),
             "3.20b": float(np.min(np.linalg.eigvalsh(Ps - a_s * _value(self.G)))),
-            "3.20c": float(np.max(ec)),
+            "3.20c": float(np.max(np.linalg.eigvalsh(0.5 * (Lc + Lc.T)))),
             "P": float(np.min(np.linalg.eigvalsh(Ps))),
             "region": float(min(self.region.margin(z) for z in eig)),
         }

@@ -48,13 +48,16 @@ _FACE = 1e-6
 
 #: the solver settings tried in turn when a solve raises: Clarabel, Clarabel at looser
 #: tolerances, then SCS (the second solver cvxpy ships)
-_TRIES = (("CLARABEL", {}), ("CLARABEL", _LOOSE),
-          ("SCS", {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 20_000}))
+_TRIES: tuple[tuple[str, dict[str, float]], ...] = (
+    ("CLARABEL", {}),
+    ("CLARABEL", _LOOSE),
+    ("SCS", {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 20_000}),
+)
 
 
-def _clarabel(prob: Any) -> str:
-    """Solve a cvxpy problem with Clarabel; return its status ("solver_error" if every try
-    fails).
+def _solve_sdp(prob: Any) -> str:
+    """Solve a cvxpy problem with Clarabel (then the fallbacks of ``_TRIES``); return its
+    status ("solver_error" if every try fails).
 
     Clarabel sometimes stops with NumericalError after converging (the dual residual stalls at
     ~1e-8 on these badly scaled LMIs); a retry at looser tolerances, then SCS, is then taken,
@@ -198,7 +201,7 @@ class _LMIProblem:
         self.floor_2.value = floor if c_2 > 0 else 0.0
         if self.alpha is not None:
             self.z_fix.value = 1.0 / self.alpha
-        status = _clarabel(self.prob)
+        status = _solve_sdp(self.prob)
         # any status with values goes to the re-check (check_solution), which decides
         vals = None if status.startswith("infeasible") or status == "solver_error" \
             else self._values()
@@ -223,7 +226,7 @@ class _LMIProblem:
         v, z = vals[4], vals[5]
         self.z_fix.value = z
         self.v_cap.value = v * (1 + _FACE)
-        if _clarabel(self.face) not in ("optimal", "optimal_inaccurate"):
+        if _solve_sdp(self.face) not in ("optimal", "optimal_inaccurate"):
             return vals
         face = self._values()
         return vals if face is None else (*face[:5], z)
