@@ -144,24 +144,30 @@ def test_simulate_tracks_the_reference_with_zero_steady_state_error(job, servo_r
 
 def _replay(ctrl, res, N):
     """The Python step replayed on the first N samples of a simulate run (its y, its
-    reference step), fed back its own output as simulate's loop does: a ClosedLoopTrace."""
+    reference step, the input it applied, as verify_c replays a trace): a ClosedLoopTrace,
+    checked against simulate's own controller within the round-off bound of the step."""
     y = res.y[:N]
     ref = np.array([[step_ref(t)] for t in res.t[:N]])
     step = ctrl.sampled_parts("test")[0]
     eta = np.zeros(ctrl.state_size)
-    u_prev = np.zeros(ctrl.model.m)
-    rows: dict[str, list] = {k: [] for k in ("eta", "u", "eta_next", "u_prev")}
+    u_applied = np.vstack([np.zeros((1, ctrl.model.m)), res.u[: N - 1]])
+    rows: dict[str, list] = {k: [] for k in ("eta", "u", "eta_next")}
     for k in range(N):
         eta_next, u = (np.asarray(v, dtype=float).reshape(-1)
-                       for v in step(eta, y[k], u_prev, ref[k]))
-        for key, val in (("eta", eta), ("u", u), ("eta_next", eta_next), ("u_prev", u_prev)):
+                       for v in step(eta, y[k], u_applied[k], ref[k]))
+        for key, val in (("eta", eta), ("u", u), ("eta_next", eta_next)):
             rows[key].append(val)
-        eta, u_prev = eta_next, u
+        eta = eta_next
     arr = {k: np.array(v) for k, v in rows.items()}
-    assert np.max(np.abs(arr["u"] - res.u_command[:N])) <= 1e-9  # simulate's controller
-    return ClosedLoopTrace(t=res.t[:N], x=res.x[:N], w=np.tile(W, (N, 1)), y=y,
-                           u_prev=arr["u_prev"], eta=arr["eta"], u=arr["u"],
-                           eta_next=arr["eta_next"], saturated=np.zeros(N, bool), ref=ref)
+    tr = ClosedLoopTrace(t=res.t[:N], x=res.x[:N], w=np.tile(W, (N, 1)), y=y,
+                         u_prev=u_applied, eta=arr["eta"], u=arr["u"],
+                         eta_next=arr["eta_next"], saturated=np.zeros(N, bool), ref=ref)
+    # simulate's compiled loop and this CasADi step sum in other orders: bit-identical on the
+    # file's round numbers, 3.0e-8 V apart with the model perturbed by 1e-14 (the rounding
+    # of each product differs), within the bound (~2.6e-7 V)
+    bu, _ = dobsym.roundoff_bound(ctrl, tr, "double")
+    assert np.all(np.abs(arr["u"] - res.u_command[:N]) <= 2 * bu)  # simulate's controller
+    return tr
 
 
 def test_the_c_step_fed_simulate_measurements_agrees_with_python(job, servo_run, tmp_path):
@@ -170,10 +176,10 @@ def test_the_c_step_fed_simulate_measurements_agrees_with_python(job, servo_run,
     samples: verify_c with that trace."""
     out, spec, ctrl = job
     # The C stays within the a priori round-off bound of the step on this trace (verify_c's
-    # verdict): measured 1.1e-12 over the first 1.5 s and 7.2e-12 over 6 s, relative to the
-    # peak |u| = 12 V (8.7e-11 V at t = 3.1 s with no limit active: the state's rounding,
-    # ~5e-12 on the disturbance-derivative estimates, times the law's gains of ~200). A fixed
-    # tolerance of 1e-12 would fail here, and its verdict moved with numpy's BLAS kernel.
+    # verdict): measured 4.1e-11 relative over 6 s (bound 1.75e-8); with the model matrices
+    # perturbed by 1e-14, 1.35e-9 (bound 5.25e-7). The own-output replay this test used before
+    # differed by 7.2e-12 here and by up to 7 V under the perturbation (an open loop fed its
+    # own saturated output integrates any difference); a fixed 1e-12 failed on other CPUs.
     v = verify_c(ctrl, tmp_path / "c", name="servo", trace=_replay(ctrl, servo_run, 6000),
                  cflags=STRICT + " -O2")
     print(f"C vs Python on 6 s of simulate's samples: max rel {v.max_rel_diff:.3g}, bound "
@@ -181,7 +187,9 @@ def test_the_c_step_fed_simulate_measurements_agrees_with_python(job, servo_run,
     assert v.steps == 6000 and np.all(v.c.rc == 0)
     assert np.all(np.abs(v.c.u - v.trace.u) <= v.bound_u)
     assert np.all(np.abs(v.c.eta - v.trace.eta_next) <= v.bound_eta)
-    assert v.passed and v.max_rel_diff <= v.tolerance_rel < 1e-6
+    # the bound is informative: 1.05e-6 relative over these 6 s with the model perturbed by
+    # 1e-14 (the product roundings count), so an error of 1e-5 would be caught
+    assert v.passed and v.max_rel_diff <= v.tolerance_rel < 1e-5
     assert np.max(np.abs(v.trace.ref)) == RHO  # the trace had the reference step
 
 

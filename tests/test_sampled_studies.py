@@ -97,12 +97,15 @@ def test_continuous_design_at_20_ms_grows_into_a_sustained_oscillation():
 def test_generic_z_placement_is_certified_but_loses_levitation_on_the_sine(sweep):
     # A documented exception: the MIMO z-plane placement of the same 12 poles (mapped by
     # exp(lambda Ts)) certifies a stable sampled loop at every rate, yet its cross-coupled
-    # gain drops the magnet on the sine rail at every rate (as the continuous
-    # structure="full" placement of Sec. 3.5 does): the certificate is of the linear design
-    # model, not of the nonlinear plant's region of attraction.
+    # gain drops the magnet on the sine rail (as the continuous structure="full" placement
+    # of Sec. 3.5 does): the certificate is of the linear design model, not of the nonlinear
+    # plant's region of attraction. The loss is chaotic: its time jumps with round-off
+    # (1 ms: lost at 1.03 s unperturbed, at 0.15-0.17 s with the model matrices perturbed by
+    # 1e-14, seeds 1-3). At 1-20 ms it was lost in all four runs, so that is asserted; at
+    # 40 ms it was lost in three and kept in one (seed 1), so no verdict is asserted there.
     rows = _rows(sweep, design="sampled_placed")
     assert all(r["radius"] < 1 for r in rows)
-    assert not any(r["levitation"] for r in rows if r["scenario"] == "sine")
+    assert not any(r["levitation"] for r in rows if r["scenario"] == "sine" and r["Ts_ms"] <= 20)
 
 
 def test_sampled_design_costs_less_than_the_continuous_one_where_both_levitate(sweep):

@@ -23,7 +23,8 @@ Three studies, each returning a :class:`StudyTable` (rows of dicts and a Markdow
         The sampled-data DOBC with ``eso.place(poles, Ts=Ts, domain="s")``, the 12 poles of
         the decoupled gain mapped by exp(lambda Ts): the generic MIMO placement, whose
         cross-coupled gain — like the continuous ``structure="full"`` one of Sec. 3.5 — loses
-        levitation on the nonlinear plant although its sampled loop is certified stable.
+        levitation on the nonlinear plant although its sampled loop is certified stable (on
+        the sine rail at 1-20 ms; at 40 ms the chaotic outcome moves with round-off).
 
     Each row: the spectral radius of the sampled loop (``controller.spectral_radius``, the
     certificate; built with ``certify=False`` to see the unstable ones), ``growth`` = radius^N
