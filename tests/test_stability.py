@@ -545,7 +545,8 @@ def test_solver_optimal_is_not_taken_on_trust(loop):
                 assert not sol.lmi_certified
                 M = psi_48(SEC44_PHI, SEC44_G1, SEC44_G2, SEC44_DXI, SEC44_DF, beta, sol.P,
                            sol.delta, sol.tau, sol.gamma_1, sol.gamma_2)
-                d = 1.0 / np.sqrt(np.abs(np.diag(M)))
+                dm = np.abs(np.diag(M))  # Jacobi scaling; a zero diagonal entry is left unscaled
+                d = 1.0 / np.sqrt(np.where(dm > 0, dm, 1.0))
                 assert np.linalg.eigvalsh(M * d[:, None] * d[None, :])[-1] > 0
     assert seen_optimal > 0  # the case the re-check exists for (Clarabel 0.x, default tol)
     c = dobsym.stability_certificate(loop, bounds_of(11.0), rho=1.0)
