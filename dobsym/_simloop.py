@@ -403,12 +403,14 @@ def _chunk(loop: Loop, nk: int, s_k: np.ndarray, t_row: np.ndarray, nsmp: int,
         loop.loops[nk] = loop.step.mapaccum("closed_loop_chunk", nk)
     S_c, smp_c, q_c = np.empty((nk, loop.size)), np.empty((nk, nsmp)), np.empty((nk, loop.nquad))
     buf, evaluate = loop.loops[nk].buffer()
-    # ignores: casadi's stub wants (buffer, size) where its typemap takes a memoryview,
-    # and numpy's stub gives ndarray __buffer__ only for Python >= 3.12
+    # untyped on purpose: casadi's stub wants (buffer, size) where its typemap takes a
+    # memoryview, and numpy's stubs give ndarray __buffer__ only for Python >= 3.12 (and not
+    # in every numpy version alike)
+    raw: Any = buf
     for i, a in enumerate((s_k, t_row, *extra)):
-        buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+        raw.set_arg(i, memoryview(cast(Any, a)))
     for i, a in enumerate((S_c, smp_c, q_c)):
-        buf.set_res(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+        raw.set_res(i, memoryview(cast(Any, a)))
     evaluate()
     if buf.ret() != 0:  # rerun through the ordinary call to get the error message
         loop.loops[nk](s_k, t_row, *[ca.DM(a.T) for a in extra])

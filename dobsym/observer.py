@@ -467,11 +467,11 @@ def _check_observable(A: np.ndarray, C: np.ndarray) -> None:
     if not Auo.size:
         return
     k = Auo.shape[0]
-    scale = max(float(np.linalg.norm(A, 2)), np.finfo(float).tiny)
+    scale = max(float(np.linalg.norm(A, 2)), float(np.finfo(float).tiny))
     lam_all = np.linalg.eigvals(Auo)
     # 0 is an unobservable mode when Auo is singular (singular values are well conditioned;
     # the eigenvalues of a nilpotent cluster spread by about the k-th root of the rounding)
-    zero = np.linalg.svd(Auo, compute_uv=False)[-1] <= 100 * k * _EPS * scale
+    zero = float(np.linalg.svd(Auo, compute_uv=False)[-1]) <= 100 * k * _EPS * scale
     radius = scale * (100 * _EPS) ** (1.0 / k)
     if zero:
         lam_all = np.where(np.abs(lam_all) <= radius, 0j, lam_all)

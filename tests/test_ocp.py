@@ -128,12 +128,17 @@ def test_shooting_cost_is_the_true_cost(all_cases):
     sol = dobsym.solve_preview_ocp(model, gamma, None, x0, w, T=T, N=N,
                                    method="multiple_shooting", terminal="none")
 
-    def law(t, x):
-        k = min(int(np.searchsorted(sol.t, t, side="right")) - 1, N - 1)
-        return sol.u[k]
-
-    c = dobsym.closed_loop_cost(model, law, x0, w, gamma=gamma, T=T)
-    assert sol.cost == pytest.approx(c.cost, rel=1e-6)
+    # The reference integrates one interval at a time: across the jumps of the piecewise-
+    # constant control an adaptive integrator's error depends on where its steps fall (over
+    # the whole window at once it moved by 2.8e-5 relative between casadi 3.7 and 3.8).
+    total, x = 0.0, np.asarray(x0, dtype=float)
+    for k in range(N):
+        uk = sol.u[k]
+        c = dobsym.closed_loop_cost(model, lambda t, x, uk=uk: uk, x, w, gamma=gamma,
+                                    T=float(sol.t[k + 1] - sol.t[k]), t0=float(sol.t[k]))
+        total += c.cost
+        x = c.x[-1]
+    assert sol.cost == pytest.approx(total, rel=1e-8)
 
 
 def test_samples_as_disturbance(all_cases):
