@@ -110,7 +110,7 @@ def chunk_keys(job: Any, chunks: list[list[int]], t_final: float) -> list[str]:
 
 def cache_folder(cache_dir: object, keys: list[str]) -> Path:
     """The campaign's folder in ``cache_dir`` (created), named by the hash of its keys."""
-    if not isinstance(cache_dir, (str, os.PathLike)):
+    if not isinstance(cache_dir, str | os.PathLike):
         raise ArgumentTypeError(f"cache_dir must be a path (str or PathLike); got "
                                 f"{type(cache_dir).__name__}")
     root = Path(cache_dir)

@@ -54,7 +54,7 @@ def fan_spec(fan: object, fan_points: object, t_grid: np.ndarray,
             raise ModelError(f"fan: {comp!r} is not a state name (the states are "
                              f"{', '.join(state_names)}); other signals take an index")
         index = list(state_names).index(comp)
-    elif isinstance(comp, (int, np.integer)) and not isinstance(comp, bool):
+    elif isinstance(comp, int | np.integer) and not isinstance(comp, bool):
         index = int(comp)
         if not 0 <= index < sizes[signal]:
             raise ModelError(f"fan: index {index} out of range for {signal} "
@@ -62,7 +62,7 @@ def fan_spec(fan: object, fan_points: object, t_grid: np.ndarray,
     else:
         raise ArgumentTypeError(f"fan: the component must be an int or a state name; got "
                                 f"{type(comp).__name__}")
-    if isinstance(fan_points, bool) or not isinstance(fan_points, (int, np.integer)) \
+    if isinstance(fan_points, bool) or not isinstance(fan_points, int | np.integer) \
             or fan_points < 2:
         raise OptionError(f"fan_points must be an integer >= 2; got {fan_points!r}")
     n = min(int(fan_points), len(t_grid))

@@ -65,7 +65,7 @@ def check_reference(model: DisturbedModel, reference: object, *,
         return None
     if reference is True:
         return np.eye(nz)
-    if isinstance(reference, (str, bytes)) or np.ndim(reference) == 0:  # type: ignore[arg-type]
+    if isinstance(reference, str | bytes) or np.ndim(reference) == 0:  # type: ignore[arg-type]
         raise ModelError(f"{name} must be True or a selection matrix with n_z = {nz} rows "
                          f"(z = Cz x - Sr rho); got {reference!r:.60}")
     Sr = as_matrix(name, reference, rows=nz, rows_label=f"n_z = {nz}, the rows of Cz")

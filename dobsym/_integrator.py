@@ -109,7 +109,7 @@ class IntegratorOptions:
                                                            error=OptionError))
         if self.compile == "auto":
             return
-        if not isinstance(self.compile, (bool, str)) or self.compile == "":
+        if not isinstance(self.compile, bool | str) or self.compile == "":
             raise ArgumentTypeError(f"compile must be True, False or a C compiler command "
                                     f"(str), or 'auto'; got {self.compile!r}")
         if self.compile is not False and self.method != "rk":

@@ -52,7 +52,7 @@ def _select(name: str, spec: object, labels: Sequence[str], find: Any, what: str
     items: Sequence[object]
     if spec is None:
         items = []
-    elif isinstance(spec, (str, int, np.integer)):
+    elif isinstance(spec, str | int | np.integer):
         items = [spec]
     elif isinstance(spec, Sequence):
         items = list(spec)
@@ -67,7 +67,7 @@ def _select(name: str, spec: object, labels: Sequence[str], find: Any, what: str
                 raise ModelError(f"{name}: sys has no {what} named {item!r} (its {what}s: "
                                  f"{', '.join(labels)})")
             out.extend(int(i) for i in found)
-        elif isinstance(item, (int, np.integer)) and not isinstance(item, bool):
+        elif isinstance(item, int | np.integer) and not isinstance(item, bool):
             if not 0 <= item < len(labels):
                 raise ModelError(f"{name}: {what} index {item} is out of range 0..{len(labels) - 1}"
                                  f" (sys has {len(labels)} {what}s)")
@@ -258,7 +258,7 @@ def _entries(v: ca.SX) -> np.ndarray:
 
 def _as_sx(name: str, out: object, size: int) -> ca.SX:
     """The value an updfcn/outfcn returned (array of SX, numbers or an SX) as an SX column."""
-    if isinstance(out, (ca.SX, ca.DM)):
+    if isinstance(out, ca.SX | ca.DM):
         col = ca.vec(ca.SX(out))
     else:
         flat = np.asarray(out, dtype=object).reshape(-1)
@@ -288,7 +288,7 @@ def _plant_params(sys: Any) -> tuple[dict[str, float], dict[str, Any], ca.SX]:
     """The nlsys' real scalar parameters (nominal values, which become the plant's ``params``),
     its parameter dict with those as SX symbols and the symbol vector p."""
     nominal = {k: float(v) for k, v in sys.params.items()
-               if isinstance(k, str) and isinstance(v, (int, float, np.integer, np.floating))
+               if isinstance(k, str) and isinstance(v, int | float | np.integer | np.floating)
                and not isinstance(v, bool)}
     P = ca.SX.sym("p", len(nominal))
     symbolic = dict(sys.params)

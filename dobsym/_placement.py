@@ -29,7 +29,7 @@ _POLE_TOL = 1e-9
 
 def _check_poles(name: str, poles: ArrayLike, count: int) -> np.ndarray:
     """Poles as a complex vector of ``count`` entries, closed under conjugation."""
-    if isinstance(poles, (str, bytes)) or np.asarray(poles).dtype.kind in "USV":
+    if isinstance(poles, str | bytes) or np.asarray(poles).dtype.kind in "USV":
         raise ModelError(f"{name} must be a vector of complex numbers; got {poles!r:.60}")
     try:
         lam = np.asarray(poles, dtype=complex).reshape(-1)
@@ -67,8 +67,8 @@ def _check_poles(name: str, poles: ArrayLike, count: int) -> np.ndarray:
 def _is_nested(poles: ArrayLike) -> bool:
     if isinstance(poles, np.ndarray):
         return poles.ndim == 2 and poles.shape[0] > 1 and poles.shape[1] > 1
-    if isinstance(poles, (list, tuple)):
-        return any(isinstance(g, (list, tuple, np.ndarray)) for g in poles)
+    if isinstance(poles, list | tuple):
+        return any(isinstance(g, list | tuple | np.ndarray) for g in poles)
     return False
 
 

@@ -265,7 +265,7 @@ def _resolve_bounds(bounds: object, nx: int, names: tuple[str, ...]) -> tuple[np
             if key not in names:
                 raise ModelError(f"bounds: unknown state {key!r}; the states are {names}")
             i = names.index(key)
-        elif isinstance(key, (int, np.integer)) and not isinstance(key, bool) and 0 <= key < nx:
+        elif isinstance(key, int | np.integer) and not isinstance(key, bool) and 0 <= key < nx:
             i = int(key)
         else:
             raise ModelError(f"bounds: state index must be in 0..{nx - 1}; got {key!r}")

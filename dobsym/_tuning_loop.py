@@ -84,7 +84,7 @@ def setup_runs(plant: object, ctrl0: SampledController, scenarios: Sequence[Mapp
                *, t_final: float, gamma: float, R: np.ndarray, substeps: int,
                shared: Mapping[str, Any], what: str = "scenarios") -> list[_Run]:
     """Every scenario validated by :func:`dobsym.simulate`'s ``_setup`` (RK4, ``substeps``)."""
-    if isinstance(scenarios, (str, bytes, Mapping)) or not isinstance(scenarios, Sequence):
+    if isinstance(scenarios, str | bytes | Mapping) or not isinstance(scenarios, Sequence):
         raise ArgumentTypeError(f"{what} must be a sequence of mappings of simulate keywords "
                                 f"({', '.join(SCENARIO_KEYS)}); got {type(scenarios).__name__}")
     if not scenarios:

@@ -456,7 +456,7 @@ def design_space(
         lower.append(-math.log(check_positive("gamma_range", gamma_range)))
         upper.append(-lower[-1])
     L0 = Qw = Rv = Qx = None
-    if isinstance(observer, (ObserverGain, np.ndarray)):
+    if isinstance(observer, ObserverGain | np.ndarray):
         Ts_g = observer.Ts if isinstance(observer, ObserverGain) else None
         if Ts_g is not None and abs(Ts_g - T) > 1e-12 * T:
             raise ModelError(f"observer: a discrete ESO gain for Ts = {Ts_g:g}, not Ts = {T:g}")

@@ -32,7 +32,7 @@ def as_array(name: str, value: object, *, error: type[Exception] = ModelError,
     ``error`` naming it: strings, ragged or object input and complex entries are refused
     (never a numpy conversion error, never a ``ComplexWarning`` that drops the imaginary part).
     """
-    if isinstance(value, (str, bytes)):
+    if isinstance(value, str | bytes):
         raise error(f"{name} must be a real {what} of numbers; got the string {value!r:.60}")
     try:
         arr = np.asarray(value)
@@ -40,7 +40,7 @@ def as_array(name: str, value: object, *, error: type[Exception] = ModelError,
         raise error(f"{name} must be a real {what}; could not convert it ({exc})") from None
     if arr.dtype == object:
         flat = arr.ravel().tolist()
-        if not all(isinstance(v, (numbers.Number, np.number)) for v in flat):
+        if not all(isinstance(v, numbers.Number | np.number) for v in flat):
             raise error(f"{name} must be a real {what} of numbers; got an object array "
                         "(ragged?, or entries that are not numbers)")
         arr = np.asarray(flat, dtype=complex).reshape(arr.shape)
@@ -183,7 +183,7 @@ def check_instance(name: str, value: object, kind: type | tuple[type, ...], *,
 def check_int(name: str, value: object, *, minimum: int = 0,
               error: type[Exception] = ModelError) -> int:
     """Return ``value`` as an int >= ``minimum`` (bools and non-integral floats are refused)."""
-    if (isinstance(value, bool) or not isinstance(value, (int, np.integer))
+    if (isinstance(value, bool) or not isinstance(value, int | np.integer)
             or value < minimum):
         what = {0: "a non-negative integer", 1: "a positive integer"}.get(
             minimum, f"an integer >= {minimum}")
@@ -195,7 +195,7 @@ def _real_number(name: str, value: object, error: type[Exception]) -> float:
     """``value`` as a float: a real number (a Python or numpy scalar, or a 0-d array); strings,
     complex numbers and arrays of more than one dimension are refused naming ``name``."""
     v = cast(ArrayLike, value)
-    if (isinstance(value, (str, bytes, complex, np.complexfloating)) or np.iscomplexobj(v)
+    if (isinstance(value, str | bytes | complex | np.complexfloating) or np.iscomplexobj(v)
             or np.ndim(v) != 0):
         raise error(f"{name} must be a real number; got {value!r:.60}")
     try:

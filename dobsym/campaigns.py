@@ -76,7 +76,7 @@ def _entries(name: str, value: object) -> list[Any]:
     """A per-run argument as a list (None: one entry, None)."""
     if value is None:
         return [None]
-    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence):
+    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Sequence):
         raise ArgumentTypeError(f"{name} must be a sequence with one entry per run (a list); "
                                 f"got {type(value).__name__}")
     out = list(value)

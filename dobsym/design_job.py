@@ -355,11 +355,11 @@ def _jsonable(v: Any) -> Any:
         if np.iscomplexobj(v):
             return [{"re": float(z.real), "im": float(z.imag)} for z in v.ravel()]
         return v.tolist()
-    if isinstance(v, (tuple, list)):
+    if isinstance(v, tuple | list):
         return [_jsonable(x) for x in v]
     if isinstance(v, dict):
         return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (np.floating, np.integer)):
+    if isinstance(v, np.floating | np.integer):
         return v.item()
     return v
 

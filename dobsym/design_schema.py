@@ -222,7 +222,7 @@ def _check_numbers(key: str, value: Any, depth: int = 0) -> None:
     if isinstance(value, bool) or isinstance(value, str):
         raise ModelFileError(key, f"expected a number, got {value!r:.60} "
                              f"({type(value).__name__})")
-    if isinstance(value, (int, float)):
+    if isinstance(value, int | float):
         return
     if not isinstance(value, list):
         raise ModelFileError(key, f"expected a number or an array, got {type(value).__name__}")
@@ -247,7 +247,7 @@ def _matrix(key: str, value: Any, **kw: Any) -> np.ndarray:
 
 
 def _number(key: str, value: Any, *, positive: bool = False, integer: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, int | float):
         raise ModelFileError(key, f"expected a number, got {value!r:.60} "
                              f"({type(value).__name__})")
     if integer and (not isinstance(value, int) or value < 0):

@@ -39,7 +39,7 @@ __all__ = ["AR1", "NoiseModel", "Quantized", "Sequence", "White", "draw", "loop_
 def _seed(seed: object) -> int | None:
     if seed is None:
         return None
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ModelError(f"noise seed must be a non-negative integer or None; got {seed!r}")
     return int(seed)
 

@@ -101,7 +101,7 @@ def _check_model(model: object) -> DisturbedModel:
 
 
 def _check_N(N: object) -> int:
-    if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 2:
+    if isinstance(N, bool) or not isinstance(N, int | np.integer) or N < 2:
         raise ModelError(f"N must be an integer >= 2; got {N!r}")
     return int(N)
 
@@ -324,7 +324,7 @@ def solve_preview_ocp(
     check_choice("method", method, _METHODS)
     check_choice("grid", grid, _GRIDS)
     if method == "collocation" and (
-        isinstance(degree, bool) or not isinstance(degree, (int, np.integer))
+        isinstance(degree, bool) or not isinstance(degree, int | np.integer)
         or not 1 <= degree <= 9
     ):
         raise ModelError(f"degree must be an integer in 1..9; got {degree!r}")
@@ -463,7 +463,7 @@ def backward_sweep(
     T_ = check_positive("T", T)
     t0_ = check_finite("t0", t0)
     check_choice("terminal", terminal, ("are", "zero"))
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
         raise ModelError(f"steps must be a positive integer; got {steps!r}")
     design = dobc(model, gamma, R)
     sig = Signal(w, model.q)
@@ -583,7 +583,7 @@ def closed_loop_cost(
     check_choice("terminal", terminal, ("none", "are", "preview"))
     if not callable(law):
         raise ArgumentTypeError(f"law must be a callable (t, x) -> u; got {type(law).__name__}")
-    if isinstance(n_eval, bool) or not isinstance(n_eval, (int, np.integer)) or n_eval < 2:
+    if isinstance(n_eval, bool) or not isinstance(n_eval, int | np.integer) or n_eval < 2:
         raise ModelError(f"n_eval must be an integer >= 2; got {n_eval!r}")
     design: DOBC = dobc(model, gamma, R)
     gR = design.gamma * design.R

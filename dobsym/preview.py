@@ -606,7 +606,7 @@ def preview_law(
         Horizon of (3.9) beyond the window.
     """
     design = _check_design(design)
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
         raise ModelError(f"steps must be a positive integer; got {steps!r}")
     try:
         a, b = (float(v) for v in t_span)

@@ -323,7 +323,7 @@ def test_bad_input_is_a_dobsym_error_naming_the_argument(env, case):
     message = str(info.value)
     assert argument in message, f"{case}: the message does not name {argument!r}: {message}"
     # and the builtin of its meaning, for `except ValueError/TypeError` in users' scripts
-    assert isinstance(info.value, (ValueError, TypeError, RuntimeError))
+    assert isinstance(info.value, ValueError | TypeError | RuntimeError)
 
 
 def test_every_error_class_is_a_dobsym_error():

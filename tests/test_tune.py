@@ -257,6 +257,11 @@ def test_reproduce_tuning_writes_the_table(tmp_path, monkeypatch):
 # --- glucose: the risk index ------------------------------------------------------------------
 
 
+def _meal_signal(gs, meals):
+    """The meal appearance of ``meals`` as a function of t (one closure per draw)."""
+    return lambda t: gs.meal_appearance(t, meals)
+
+
 def _glucose_scenarios(n, seed):
     """The meals of Sec. 3.6 moved by up to 30 min and scaled by 0.7-1.3, CGM-like white noise
     of 5 mg/dl per 5-min sample (an assumption, not from the thesis)."""
@@ -268,7 +273,7 @@ def _glucose_scenarios(n, seed):
         meals = [(t + rng.uniform(-30, 30), g * rng.uniform(0.7, 1.3))
                  for t, g in gs.GLUCOSE_MEALS]
         out.append({"noise": dobsym.noise.White(5.0, seed=100 * seed + i),
-                    "exogenous": (lambda ml: (lambda t: gs.meal_appearance(t, ml)))(meals)})
+                    "exogenous": _meal_signal(gs, meals)})
     return out
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -14,7 +14,20 @@ from .._dobc import DOBC
 from ..model import DisturbedModel, Linearization, linearize
 from ..plant import NonlinearPlant
 
-__all__ = ["CaseStudy", "comparison_gains", "freeze_params"]
+__all__ = ["CaseStudy", "comparison_gains", "freeze_params", "progress_or_silent"]
+
+
+def _silent(fraction: float, message: str = "") -> None:
+    """The progress callback of a study run without one."""
+
+
+def progress_or_silent(
+    progress: Callable[[float, str], None] | None,
+) -> Callable[[float, str], None]:
+    """``progress`` itself, or a callback that reports nothing when it is None."""
+    if progress is None:
+        return _silent
+    return progress
 
 
 def freeze_params(params: Mapping[str, float]) -> Mapping[str, float]:

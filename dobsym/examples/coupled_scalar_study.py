@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import ModelError
-from ._base import CaseStudy, build_case
+from ._base import CaseStudy, build_case, progress_or_silent
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..stability import CoupledLoop, CouplingBounds, StabilityCertificate
@@ -205,7 +205,7 @@ def stability_study(
         stability_certificate,
     )
 
-    report = progress if progress is not None else (lambda f, m="": None)
+    report = progress_or_silent(progress)
     loop = stability_loop()
     report(0.05, "certificate, beta = 2")
     T = COUPLED_THESIS
@@ -340,7 +340,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    report = progress if progress is not None else (lambda f, m="": None)
+    report = progress_or_silent(progress)
     st = stability_study(progress=report)
     report(0.95, "figure")
     fig = study_figure(st)

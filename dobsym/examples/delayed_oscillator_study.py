@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 from .._linalg import zoh
 from .._validation import samples_of
 from ..errors import ModelError
-from ._base import CaseStudy, build_case
+from ._base import CaseStudy, build_case, progress_or_silent
 
 if TYPE_CHECKING:
     from ..model import DisturbedModel
@@ -382,7 +382,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    report = progress if progress is not None else (lambda f, m="": None)
+    report = progress_or_silent(progress)
     cases = [(0.5, 0.5), (2.0, 0.5), (4.0, 0.5), (0.5, 1.0), (0.5, 2.0)]
     runs: dict[tuple[float, float], PredictorStudy] = {}
     for j, (Om, Dt) in enumerate(cases):

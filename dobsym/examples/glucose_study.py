@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ArgumentTypeError, ModelError
-from ._base import CaseStudy, build_case, comparison_gains
+from ._base import CaseStudy, build_case, comparison_gains, progress_or_silent
 
 if TYPE_CHECKING:  # pragma: no cover
     from .._controller import Controller
@@ -93,7 +93,7 @@ def meal_appearance(
     for t_meal, grams in meals:
         s: Any = t - t_meal
         on: Any
-        if isinstance(t, (ca.SX, ca.MX)):
+        if isinstance(t, ca.SX | ca.MX):
             on = ca.if_else(s >= 0, s * ca.exp(-s / tau_m), 0)
         else:
             s_arr = np.asarray(s, dtype=float)
@@ -368,7 +368,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    report = progress if progress is not None else (lambda f, m="": None)
+    report = progress_or_silent(progress)
     report(0.0, "simulating the day (LMI observer)")
     st = run_study()
     report(0.45, "simulating the day (printed L)")

@@ -48,7 +48,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ArgumentTypeError, ModelError
-from ._base import CaseStudy, build_case, comparison_gains
+from ._base import CaseStudy, build_case, comparison_gains, progress_or_silent
 
 if TYPE_CHECKING:  # pragma: no cover
     from .._controller import Controller
@@ -419,7 +419,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    report = progress if progress is not None else (lambda f, m="": None)
+    report = progress_or_silent(progress)
     case = maglev()
     runs = [(s, o) for o in OBSERVERS for s in MAGLEV_SCENARIOS]
     data: list[dict[str, Any]] = []

@@ -97,7 +97,7 @@ def maglev_campaign(ctrl: Controller, scenario: str, samples: Sequence[Mapping[s
 
     ms._check_scenario(scenario)
     case = ms.maglev() if case is None else case
-    params = [None] if samples is None else list(samples)
+    params: list[Mapping[str, float] | None] = [None] if samples is None else list(samples)
     nz = ([[White(sd, seed=seed + 3 * i + j) for j, sd in enumerate(MAGLEV_NOISE_SD)]
            for i in range(len(params))] if noise else None)
     return campaign(case, ctrl, t_final=ms.MAGLEV_SCENARIOS[scenario], params=params,

@@ -31,6 +31,7 @@ import numpy as np
 
 from . import robustness_glucose as rg
 from . import robustness_maglev as rm
+from ._base import progress_or_silent
 
 __all__ = ["FULL", "REDUCED", "reproduce", "study_tables"]
 
@@ -274,7 +275,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     ``fig_robustness_{maglev,glucose,glucose_fan,pareto}.png``; returns the Markdown."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    report = progress if progress is not None else (lambda f, m="": None)
+    report = progress_or_silent(progress)
     report(0.0, "robustness: full size" if full else "robustness: reduced size")
     tables = study_tables(FULL if full else REDUCED)
     report(0.9, "figures and tables")

@@ -62,6 +62,8 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from ._base import progress_or_silent
+
 __all__ = ["ADRC", "CONTROLLERS", "FRICTION", "LOAD", "PID_N", "RATE_LIMIT", "SCENARIOS",
            "TS", "U_MAX", "adrc_design", "adrc_step", "c_package", "c_replay", "dobc_controller",
            "figures", "gamma_sweep", "load_torque", "markdown", "metrics", "motor_spec", "pid_step",
@@ -479,7 +481,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
 
     out_path = Path(out_dir)
     out_path.mkdir(parents=True, exist_ok=True)
-    report = progress if progress is not None else (lambda f, m="": None)
+    report = progress_or_silent(progress)
     report(0.0, "servo: 4 controllers x 2 scenarios")
     out = study()
     text = markdown(out)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from . import maglev_study as ms
+from ._base import progress_or_silent
 
 __all__ = ["FULL", "GLUCOSE_FULL", "GLUCOSE_REDUCED", "MAGLEV_CV", "MAGLEV_SENSOR_SD",
            "REDUCED", "compare", "glucose_compare", "glucose_scenarios", "maglev_scenarios",
@@ -203,7 +204,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
     into ``out_dir``; returns the Markdown."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    report = progress if progress is not None else (lambda f, m="": None)
+    report = progress_or_silent(progress)
     report(0.0, "tuning: MAGLEV, IPOPT and a grid search")
     res = {"maglev": compare(FULL if full else REDUCED)}
     report(0.5, "tuning: glucose population")
