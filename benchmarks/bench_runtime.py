@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import dobsym
-from dobsym.design_schema import load_design_file
+from dobsym.job._schema import load_design_file
 
 TS = 1e-3
 MOTOR = Path(__file__).resolve().parents[1] / "codegen" / "dc_motor.toml"

@@ -56,7 +56,7 @@ def _timed(fn, repeat: int = 1) -> tuple[float, object]:
 def _segment_function(case, ctl, integrator: str, substeps: int, compile: bool) -> ca.Function:
     """The plant integration over one period as dobsym.simulate builds it (time scaled to
     [0, 1], p = (u, t0, h), the same quadratures), compiled as the loop is."""
-    from dobsym._simloop import jit, segment
+    from dobsym.simulation._loop import jit, segment
 
     x, ua = ca.SX.sym("x", 3), ca.SX.sym("ua", 1)
     t0, h, tau = ca.SX.sym("t0"), ca.SX.sym("h"), ca.SX.sym("tau")

@@ -5,28 +5,34 @@ Disturbance Observers": the optimal-approximating DOBC (Thm 3.3.1), high-order E
 (Lemma 3.4.1), the DOBP (Thm 5.2.1) and the stability certificate (Thm 4.2.1).
 """
 
-from . import examples, lmi, noise
-from ._controller import (
+from . import _moved, examples, lmi, noise
+from ._version import __version__ as __version__
+from .campaigns import CampaignResult, campaign
+from .controllers import (
     Controller,
+    ControllerRuntime,
     Description,
+    OperatingPoint,
     PredictorController,
+    RestState,
     SampledController,
     SampledLoop,
     controller,
+    controller_iosystem,
+    controller_statespace,
     predictor_controller,
 )
-from ._controller_io import OperatingPoint, RestState
-from ._dobc import DOBC, dobc, rejection_gain
-from ._interop_controller import controller_iosystem, controller_statespace
-from ._interop_model import from_statespace, plant_from_nlsys, to_statespace
-from ._reference_filter import ReferenceFilter, reference_filter
-from ._runtime import ControllerRuntime
-from ._simulate import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
-from ._tuning import TuningObjective, TuningProblem, TuningResult, tune, tuning_problem
-from ._tuning_space import DesignSpace, design_space
-from ._version import __version__ as __version__
-from .campaigns import CampaignResult, campaign
-from .codegen import CPackage, generate_c
+from .deploy import (
+    ClosedLoopTrace,
+    CPackage,
+    CRun,
+    CVerification,
+    generate_c,
+    record_trace,
+    roundoff_bound,
+    run_c,
+    verify_c,
+)
 from .errors import (
     ArgumentTypeError,
     CBuildError,
@@ -36,8 +42,29 @@ from .errors import (
     OptionError,
     SolverError,
 )
+from .feedback import (
+    DOBC,
+    PreviewControl,
+    PreviewLaw,
+    PreviewTrajectory,
+    ReferenceFilter,
+    dobc,
+    preview_control,
+    preview_control_trajectory,
+    preview_law,
+    reference_filter,
+    rejection_gain,
+)
 from .lmi import Disk, HalfPlane, Intersection, LMIRegion, ObserverLMI, Sector, lmi_observer_gain
-from .model import DisturbedModel, Linearization, linearize
+from .model import (
+    DisturbedModel,
+    Linearization,
+    NonlinearPlant,
+    from_statespace,
+    linearize,
+    plant_from_nlsys,
+    to_statespace,
+)
 from .observer import ESO, ObserverGain
 from .ocp import (
     BackwardSweep,
@@ -47,7 +74,6 @@ from .ocp import (
     closed_loop_cost,
     solve_preview_ocp,
 )
-from .plant import NonlinearPlant
 from .predictor import (
     DOBP,
     ControlHistory,
@@ -58,14 +84,7 @@ from .predictor import (
     lechappe_predictor,
     sanz_predictor,
 )
-from .preview import (
-    PreviewControl,
-    PreviewLaw,
-    PreviewTrajectory,
-    preview_control,
-    preview_control_trajectory,
-    preview_law,
-)
+from .simulation import IntegratorOptions, SimulationDiverged, SimulationResult, simulate
 from .stability import (
     ClosedLoop,
     CoupledLoop,
@@ -81,14 +100,14 @@ from .stability import (
     max_coupling,
     stability_certificate,
 )
-from .verify import (
-    ClosedLoopTrace,
-    CRun,
-    CVerification,
-    record_trace,
-    roundoff_bound,
-    run_c,
-    verify_c,
+from .tuning import (
+    DesignSpace,
+    TuningObjective,
+    TuningProblem,
+    TuningResult,
+    design_space,
+    tune,
+    tuning_problem,
 )
 
 __all__ = [
@@ -191,3 +210,12 @@ __all__ = [
     "plant_from_nlsys",
     "to_statespace",
 ]
+
+_moved.install()
+
+
+def __getattr__(name: str) -> object:
+    # the module paths of dobsym 0.1 that moved into sub-packages (deprecated attributes)
+    if name in _moved.MOVED:
+        return _moved.moved_module(name)
+    raise AttributeError(f"module 'dobsym' has no attribute {name!r}")

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from .design_schema import DesignSpec
+    from .job import DesignSpec
 
 __all__ = ["main", "REPRODUCERS", "builtin_maglev", "cli_design", "example_files"]
 
@@ -64,7 +64,7 @@ def _fmt_row(values: Sequence[float]) -> str:
 def demo_text() -> str:
     """The text printed by ``dobsym demo``: MAGLEV gains (Thm 3.3.1, r = 2) vs Sec. 3.5.2."""
     from . import examples
-    from ._dobc import dobc, rejection_gain
+    from .feedback import dobc, rejection_gain
 
     case = examples.maglev()
     design = dobc(case.model, gamma=0.1, R=1.0, r=2)
@@ -97,7 +97,7 @@ def reproduce_gains(out_dir: Path, *, progress: Callable[..., None] | None = Non
     import json
 
     from . import examples
-    from ._dobc import dobc, rejection_gain
+    from .feedback import dobc, rejection_gain
 
     if progress:
         progress(0.0, "MAGLEV")
@@ -192,8 +192,8 @@ def builtin_maglev() -> DesignSpec:
     """The embedded default: MAGLEV of Sec. 3.5 (gamma = 0.1, R = 1, r = 2), the ESO gain of
     Sec. 3.5.3, sampled at 1 kHz (ZOH); the thesis' continuous chain (Thm 3.3.1), as
     ``codegen/maglev.toml``."""
-    from .design_schema import DesignSpec
     from .examples import maglev
+    from .job import DesignSpec
 
     return DesignSpec(name="maglev", source="built-in MAGLEV (thesis Sec. 3.5)",
                       model=maglev().model, gamma=0.1, R=np.eye(1), r=2,
@@ -214,9 +214,8 @@ def cli_design(model_file: str | None, out_dir: str, *, verify: bool = False,
     verification failed; 130: interrupted (SIGINT). SIGTERM exits with 143. Nothing is left
     behind on failure.
     """
-    from .design_job import run_design
-    from .design_schema import ModelFileError, load_design_file
     from .errors import CBuildError, DesignError, SolverError
+    from .job import ModelFileError, load_design_file, run_design
 
     out = stdout if stdout is not None else sys.stdout
     err = stderr if stderr is not None else sys.stderr

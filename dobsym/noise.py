@@ -31,7 +31,7 @@ from scipy.signal import lfilter
 
 from ._validation import check_finite, check_positive
 from .errors import ArgumentTypeError, ModelError
-from .plant import NonlinearPlant
+from .model import NonlinearPlant
 
 __all__ = ["AR1", "NoiseModel", "Quantized", "Sequence", "White", "draw", "loop_inputs", "quantize"]
 

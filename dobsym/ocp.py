@@ -27,13 +27,11 @@ import scipy.integrate
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from ._dobc import DOBC, dobc
-from ._dobc_reference import check_reference
 from ._linalg import cost_exponential
 from ._validation import as_vector, check_choice, check_finite, check_instance, check_positive
 from .errors import ArgumentTypeError, ModelError, OptionError, SolverError
+from .feedback import DOBC, Disturbance, Signal, check_reference, dobc, preview_control
 from .model import DisturbedModel
-from .preview import Disturbance, Signal, preview_control
 
 __all__ = [
     "BackwardSweep",

@@ -545,7 +545,9 @@ def dobp_observer_gain(predictor: DOBP, region: LMIRegion, *,
         What :func:`dobsym.lmi_observer_gain` returns: an :class:`~dobsym.ObserverGain`
         (its ``L``, ``eigenvalues``, ``method="lmi"``) with alpha, delta and the margins.
     """
-    from .lmi import lmi_observer_gain  # design-time dependency on cvxpy, imported lazily
+    from .lmi import (
+        lmi_observer_gain,  # design-time dependency on cvxpy, imported lazily
+    )
     from .observer import ESO
 
     check_instance("predictor", predictor, DOBP)

@@ -56,7 +56,7 @@ def motor_tracking_controller(**kw: Any) -> dobsym.Controller:
     """The DC motor of codegen/dc_motor.toml (not in the thesis): its sampled tracking DOBC
     (reference=True) with the discrete current-form ESO on the file's poles; ``kw`` go to
     :func:`dobsym.controller` (reference, limits, operating point)."""
-    from dobsym.design_schema import load_design_file
+    from dobsym.job._schema import load_design_file
 
     spec = load_design_file(MOTOR)
     model, Ts, r = spec.model, spec.Ts, spec.r

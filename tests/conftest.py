@@ -49,8 +49,8 @@ def pytest_report_header(config):
 
 @pytest.fixture(scope="session", autouse=True)
 def _dobsym_cache(tmp_path_factory):
-    """The compiled loops of this session in a private folder (dobsym._jitcache), not in the
-    user's cache; subprocesses inherit it."""
+    """The compiled loops of this session in a private folder (dobsym.simulation._jitcache),
+    not in the user's cache; subprocesses inherit it."""
     old = os.environ.get("DOBSYM_CACHE")
     os.environ["DOBSYM_CACHE"] = str(tmp_path_factory.mktemp("dobsym_cache"))
     yield

@@ -170,7 +170,7 @@ def test_a_diverging_run_is_reported_and_the_others_complete(motor):
 
 def test_an_interrupted_campaign_resumes_without_recomputing(motor, tmp_path, monkeypatch):
     plant, ctl = motor
-    import dobsym.campaigns as camp
+    import dobsym.campaigns._campaign as camp
 
     calls: list[list[int]] = []
     real = camp._run_chunk
@@ -258,7 +258,7 @@ def test_user_metrics_and_missing_dask(motor, monkeypatch):
 
 def test_the_loop_is_built_once_per_scenario(motor, monkeypatch):
     plant, ctl = motor
-    import dobsym.campaigns as camp
+    import dobsym.campaigns._campaign as camp
 
     built = []
     real = camp.build_loop
@@ -348,7 +348,7 @@ def test_progress_bar_on_stderr(motor, capsys):
 
 def test_finished_runs_skip_run_loop_and_a_diverging_one_falls_back_to_it(motor, monkeypatch):
     plant, ctl = motor
-    import dobsym.campaigns as camp
+    import dobsym.campaigns._campaign as camp
 
     calls = []
     real = camp.run_loop

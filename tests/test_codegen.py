@@ -1,4 +1,4 @@
-"""Tests of dobsym.codegen: generated C vs the Python/CasADi step (issue 8)."""
+"""Tests of dobsym.deploy._codegen: generated C vs the Python/CasADi step (issue 8)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import dobsym
-from dobsym import codegen, verify
+from dobsym.deploy import _codegen as codegen
+from dobsym.deploy import _verify as verify
 from dobsym.examples.glucose_study import GLUCOSE_MEALS, meal_appearance
 from dobsym.observer import ESO
 

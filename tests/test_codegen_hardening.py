@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import dobsym
-from dobsym import codegen, verify
+from dobsym.deploy import _codegen as codegen
+from dobsym.deploy import _verify as verify
 from dobsym.errors import ModelError
 from dobsym.observer import ESO
 
@@ -248,7 +249,7 @@ def test_collision_check_refuses_exactly_what_does_not_compile(plain_ctrl, monke
 
 def test_underscore_names_trip_casadi_without_the_check(plain_ctrl, monkeypatch, tmp_path):
     # the root cause of the internal assertion: CasADi refuses '<name>_casadi' as a name
-    monkeypatch.setattr(codegen, "_check_name", lambda n: n)
+    monkeypatch.setattr(codegen, "check_c_name", lambda n: n)
     for name in ("_Bool", "__x", "motor_"):
         with pytest.raises(RuntimeError, match="check_name"):
             dobsym.generate_c(plain_ctrl, tmp_path / name, name=name)

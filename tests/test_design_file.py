@@ -1,4 +1,4 @@
-"""Tests of ``dobsym design MODEL.toml`` (dobsym.design_schema, dobsym.design_job) on the
+"""Tests of ``dobsym design MODEL.toml`` (dobsym.job._schema, dobsym.job._job) on the
 example files in codegen/."""
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import scipy.linalg
 
 import dobsym
 from dobsym.cli import main
-from dobsym.design_schema import ModelFileError, load_design_file, parse_design
 from dobsym.examples.delayed_oscillator_study import SEC54_L
+from dobsym.job._schema import ModelFileError, load_design_file, parse_design
 from dobsym.model import DisturbedModel
 from dobsym.observer import ESO
 

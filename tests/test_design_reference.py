@@ -23,8 +23,8 @@ import pytest
 
 import dobsym
 from dobsym.cli import example_files, main
-from dobsym.design_schema import load_design_file, parse_design
-from dobsym.verify import ClosedLoopTrace, verify_c
+from dobsym.deploy._verify import ClosedLoopTrace, verify_c
+from dobsym.job._schema import load_design_file, parse_design
 
 # floats compared across code paths, SDP solves or study numbers: also run under the
 # round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
@@ -52,7 +52,7 @@ def job(tmp_path_factory):
     rc = main(["design", "--example", "dc_motor_servo", "--out", str(out), "--verify"])
     assert rc == 0
     spec = load_design_file(out / "model.toml")
-    from dobsym.design_job import _compute
+    from dobsym.job._job import _compute
 
     chains, _, _ = _compute(spec)
     return out, spec, chains["sampled"].controller  # type: ignore[union-attr]
@@ -202,10 +202,10 @@ def test_the_report_has_a_reference_step_section(job):
     d = json.loads((out / "design.json").read_text())
     # the cost runs are regulation runs (rho = 0): the same cost as the controller without
     # a reference input
-    from dobsym.design_job import _cost_run
+    from dobsym.job._job import _cost_run
 
     spec0 = parse_design(_servo_data(drop_reference=True), source="x", name="x")
-    from dobsym.design_job import _compute
+    from dobsym.job._job import _compute
 
     ch0 = _compute(spec0)[0]["sampled"]
     assert d["comparison"]["sampled"]["cost"] == pytest.approx(
@@ -300,7 +300,7 @@ def test_track_selects_entries_of_z(tmp_path):
     """Cz = [angle; speed], track = [0]: the angle only: Sr = [[1], [0]] (n_rho = 1), the
     speed stays a regulated output; the C takes one reference number, and a unit step of it
     settles the angle at 1 and the speed at 0 (the design model is type 1 in the angle)."""
-    from dobsym.design_job import run_design
+    from dobsym.job._job import run_design
 
     data = _servo_data()
     data["model"]["Cz"] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
@@ -309,7 +309,7 @@ def test_track_selects_entries_of_z(tmp_path):
     res = run_design(spec, tmp_path / "out")
     assert res.design.Sr.tolist() == [[1.0], [0.0]] and res.controller.reference_size == 1
     assert res.package.nr == 1
-    from dobsym.design_report import reference_step
+    from dobsym.job._report import reference_step
 
     tr = reference_step(res.controller, 0, 30000)  # 30 s: the slowest mode is |z| = 0.99904
     z = tr.x @ spec.model.Cz.T

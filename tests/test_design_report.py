@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import dobsym
-from dobsym.design_report import ASSUMPTION, order_comparison, order_report
+from dobsym.job._report import ASSUMPTION, order_comparison, order_report
 
 # DC motor: angle, speed, current; voltage input; load torque and supply disturbance; angle and
 # current measured (J = 0.01 kg m^2, b = 0.1 N m s, K = 0.01 N m/A, R = 1 Ohm, L = 0.5 H)

@@ -21,10 +21,10 @@ from pathlib import Path
 import pytest
 
 import dobsym
-import dobsym.design_job as job
+import dobsym.job._job as job
 from dobsym import design_schema
 from dobsym.cli import example_files, main
-from dobsym.design_io import MARKER
+from dobsym.job._io import MARKER
 
 ROOT = Path(__file__).resolve().parents[1]
 CODEGEN = ROOT / "codegen"

@@ -18,8 +18,8 @@ import scipy.linalg
 
 import dobsym
 from dobsym.cli import main
-from dobsym.design_job import s_disk_of
-from dobsym.design_schema import ModelFileError, load_design_file, parse_design
+from dobsym.job._job import s_disk_of
+from dobsym.job._schema import ModelFileError, load_design_file, parse_design
 
 CODEGEN = Path(__file__).resolve().parents[1] / "codegen"
 HAVE_CC = shutil.which("gcc") is not None and shutil.which("make") is not None

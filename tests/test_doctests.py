@@ -25,7 +25,7 @@ def test_docstring_examples_run(name):
 def test_the_dobc_example_prints_the_computed_gains():
     # the dobc() docstring example shows the MAGLEV gains of Sec. 3.5.2; it must be there and
     # print what the code computes (a doctest compares the printed text)
-    from dobsym import _dobc
+    from dobsym.feedback import _dobc
 
     finder = doctest.DocTestFinder()
     tests = [t for t in finder.find(_dobc) if t.name.endswith(".dobc") and t.examples]

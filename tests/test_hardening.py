@@ -19,7 +19,7 @@ import scipy.linalg
 
 import dobsym
 from dobsym import ESO, DesignError, DisturbedModel, ModelError
-from dobsym._dobc import check_detectable, check_stabilizable, uncontrollable_block
+from dobsym.feedback._dobc import check_detectable, check_stabilizable, uncontrollable_block
 
 
 @pytest.fixture(scope="module")

@@ -455,7 +455,7 @@ def test_repeated_pole_spread_is_tolerated_but_checked():
 
 
 def test_every_branch_checks_what_it_placed(monkeypatch, maglev_eso, glucose_eso):
-    import dobsym.observer as obs
+    import dobsym.observer._eso as obs
 
     real_decoupled, real_siso = obs._place_decoupled, obs._place_siso
 

@@ -1,7 +1,7 @@
 """Tests of the IPOPT preview OCP (3.1), the backward sweep of (3.4) and closed-loop costs.
 
 Each compares independent computations of the same optimum: the closed form (3.9) by
-quadrature (dobsym.preview), the direct transcription solved by IPOPT, and the Riccati/costate
+quadrature (dobsym.feedback), the direct transcription solved by IPOPT, and the Riccati/costate
 ODEs (3.4) integrated backwards by CVODES.
 """
 

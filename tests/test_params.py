@@ -141,7 +141,7 @@ def test_a_plant_with_its_own_parameters():
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 def test_parameters_enter_without_recompiling():
-    from dobsym import _simloop
+    from dobsym.simulation import _loop as _simloop
 
     plant, ctl = _linear(None), _linear_ctl()
     kw = {"t_final": 1.0, "x0": [1.0, 0.0], "integrator": "rk", "compile": True}

@@ -15,12 +15,12 @@ import pytest
 
 import dobsym
 from dobsym import simulate
-from dobsym.design_job import _compute
-from dobsym.design_schema import load_design_file
 from dobsym.examples import glucose, maglev
 from dobsym.examples.glucose_study import controllers as glucose_controllers
 from dobsym.examples.glucose_study import meal_appearance
 from dobsym.examples.maglev_study import controllers as maglev_controllers
+from dobsym.job._job import _compute
+from dobsym.job._schema import load_design_file
 from dobsym.noise import AR1, Quantized, Sequence, White
 
 CODEGEN = Path(__file__).resolve().parents[1] / "codegen"

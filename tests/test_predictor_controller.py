@@ -11,7 +11,8 @@ import pytest
 import scipy.linalg
 
 import dobsym
-from dobsym import codegen, verify
+from dobsym.deploy import _codegen as codegen
+from dobsym.deploy import _verify as verify
 from dobsym.examples.delayed_oscillator_study import SEC54_L
 from dobsym.observer import ESO
 

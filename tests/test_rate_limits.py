@@ -18,7 +18,7 @@ from _signals import motor_tracking_controller as motor_controller
 
 import dobsym
 from dobsym import ESO, ModelError
-from dobsym.design_schema import load_design_file
+from dobsym.job._schema import load_design_file
 
 RATE, U_MAX = 40.0, 3.0  # V/s, V: both active on the default trace below
 U_OP, Y_OP = 1.5, [0.25, 0.0]  # an operating point: angle 0.25 rad, 1.5 V
@@ -150,8 +150,8 @@ def _motor_file(**extra) -> dict:
 
 
 def test_model_file_rate_limit_and_operating_point_reach_the_controller(tmp_path):
-    from dobsym.design_job import run_design
-    from dobsym.design_schema import parse_design
+    from dobsym.job._job import run_design
+    from dobsym.job._schema import parse_design
 
     spec = parse_design(_motor_file(saturation={"rate_limit": 40.0, "u_max": 3.0},
                                     operating_point={"x_op": [1.0, 0.0, 0.0]}))
@@ -169,15 +169,15 @@ def test_model_file_rate_limit_and_operating_point_reach_the_controller(tmp_path
     ({"operating_point": {"speed": 1.0}}, "operating_point"),
 ])
 def test_model_file_bad_rate_limit_or_operating_point(extra, key):
-    from dobsym.design_schema import ModelFileError, parse_design
+    from dobsym.job._schema import ModelFileError, parse_design
 
     with pytest.raises(ModelFileError, match=key.replace(".", r"\.")):
         parse_design(_motor_file(**extra))
 
 
 def test_model_file_rate_limit_reaches_the_delayed_models_predictor_controller(tmp_path):
-    from dobsym.design_job import run_design
-    from dobsym.design_schema import parse_design
+    from dobsym.job._job import run_design
+    from dobsym.job._schema import parse_design
 
     spec = parse_design(_motor_file(model={"delay": 0.005}, saturation={"rate_limit": 40.0},
                                     operating_point={"u_op": [0.5]}))

@@ -21,7 +21,7 @@ from _signals import motor_tracking_controller as motor_controller
 
 import dobsym
 from dobsym import ESO, ModelError
-from dobsym.design_schema import load_design_file
+from dobsym.job._schema import load_design_file
 
 # floats compared across code paths, SDP solves or study numbers: also run under the
 # round-off harness (pytest -m numerics --roundoff SEED, tests/_roundoff.py)
@@ -96,7 +96,7 @@ def roundoff(ctrl, Y, U, R, eta_next):
     N = len(Y)
     eta = np.vstack([np.zeros(ctrl.state_size), eta_next[:-1]])
     u_prev = np.vstack([op.u_op, U[:-1]]) - op.u_op
-    tr = dobsym.verify.ClosedLoopTrace(
+    tr = dobsym.deploy._verify.ClosedLoopTrace(
         t=np.arange(N) * ctrl.Ts, x=np.zeros((N, ctrl.model.n)), w=np.zeros((N, ctrl.model.q)),
         y=Y - op.y_op, u_prev=u_prev, eta=eta, u=U - op.u_op, eta_next=eta_next,
         saturated=np.zeros(N, bool), ref=None if not ctrl.reference_size else R - op.ref_op)

@@ -6,7 +6,7 @@
    at first order, with the first-order term predicted independently.
 2. The discrete ESO: placement, Kalman and discrete LMI gains checked against matrices
    assembled here (the augmented model, its exact ZOH, scipy's Riccati solvers, the LMIs of
-   :mod:`dobsym._lmi_discrete`), and both forms against a numpy recursion of their equations.
+   :mod:`dobsym.lmi._discrete`), and both forms against a numpy recursion of their equations.
 3. The DC motor of the issue: every discrete ESO gives a certified sampled loop and a C package
    that verifies; the continuous placement sampled at 1 ms is refused.
 

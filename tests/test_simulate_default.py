@@ -18,16 +18,16 @@ import numpy as np
 import pytest
 
 import dobsym
-from dobsym import _integrator, _jitcache
 from dobsym.examples.maglev_study import controllers, rail_sine_velocity
 from dobsym.observer import ESO
+from dobsym.simulation import _integrator, _jitcache
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="no gcc to JIT-compile with")
 
 MAGLEV_KW = {"exogenous": rail_sine_velocity, "bounds": {2: (0.001, 0.05)}}
 
 
-TOL = 1e-8  # the default's stated accuracy: rtol's default (dobsym._integrator, simulate)
+TOL = 1e-8  # the default's stated accuracy: rtol's default (simulation._integrator, simulate)
 
 
 def _rel_error(x: np.ndarray, ref: np.ndarray) -> float:

@@ -29,7 +29,7 @@ from _signals import scalar_model
 
 import dobsym
 from dobsym import ESO, DisturbedModel, ModelError
-from dobsym.design_schema import load_design_file
+from dobsym.job._schema import load_design_file
 
 MOTOR = Path(__file__).resolve().parents[1] / "codegen" / "dc_motor.toml"
 

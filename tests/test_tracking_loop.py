@@ -18,7 +18,7 @@ import pytest
 
 import dobsym
 from dobsym import ESO, ModelError
-from dobsym.design_schema import load_design_file
+from dobsym.job._schema import load_design_file
 
 MOTOR = Path(__file__).resolve().parents[1] / "codegen" / "dc_motor.toml"
 W = (0.05, 1.0)  # load torque (N m), supply disturbance (V): constant

@@ -10,9 +10,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._dobc import DOBC
-from ..model import DisturbedModel, Linearization, linearize
-from ..plant import NonlinearPlant
+from ..feedback import DOBC
+from ..model import DisturbedModel, Linearization, NonlinearPlant, linearize
 
 __all__ = ["CaseStudy", "comparison_gains", "freeze_params", "progress_or_silent"]
 
@@ -145,7 +144,7 @@ def comparison_gains(
     design (3.24)/(3.29) (``[Kx, K~w, 0, 0]``) and of the r = 0 DOBC (``[Kx, K_w,0, 0, 0]``):
     the r = 0 and rejection laws give zero gain to the ESO's derivative estimates.
     """
-    from .._dobc import dobc, rejection_gain
+    from ..feedback import dobc, rejection_gain
 
     d2 = dobc(model, gamma, R, r=2)
     d0 = dobc(model, gamma, R, r=0)

@@ -39,9 +39,9 @@ from ..errors import ArgumentTypeError, ModelError
 from ._base import CaseStudy, build_case, comparison_gains, progress_or_silent
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .._controller import Controller
-    from .._simulate import SimulationResult
+    from ..controllers import Controller
     from ..observer import ESO, ObserverGain
+    from ..simulation import SimulationResult
 
 __all__ = [
     "glucose",
@@ -185,7 +185,7 @@ def observer_gain(eso: ESO, observer: str = "lmi") -> np.ndarray:
         raise ModelError(f"the glucose gains are for the r = 2 ESO (l = 7, p = 1); got {eso!r}")
     if observer == "thesis":
         return np.array(THESIS_OBSERVER_GAIN)
-    from .._dobc import dobc
+    from ..feedback import dobc
     from ..lmi import Disk, lmi_observer_gain
 
     K = dobc(eso.model, _GAMMA, _R, r=2).K
@@ -203,7 +203,7 @@ def controllers(case: CaseStudy | None = None, *, observer: str = "lmi",
     gain (``ESO.kalman(..., Ts=)``, ``lmi_observer_gain(..., Ts=)``) brings its own Ts and
     form (then ``Ts`` must agree with it), a continuous one is discretized by FOH.
     """
-    from .._controller import controller
+    from ..controllers import controller
     from ..observer import ESO
 
     case = glucose() if case is None else case
@@ -264,8 +264,8 @@ def run_study(*, observer: str = "lmi", case: CaseStudy | None = None,
     ``gain``: an ESO gain replacing the ``observer`` one (see :func:`controllers`); the study's
     ``observer`` then reads ``"given (<method>, Ts = ...)"``.
     """
-    from .._simulate import simulate
     from ..observer import ObserverGain
+    from ..simulation import simulate
 
     case = glucose() if case is None else case
     ctrls = controllers(case, observer=observer, gain=gain)

@@ -51,9 +51,9 @@ from ..errors import ArgumentTypeError, ModelError
 from ._base import CaseStudy, build_case, comparison_gains, progress_or_silent
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .._controller import Controller
-    from .._simulate import SimulationResult
+    from ..controllers import Controller
     from ..observer import ESO
+    from ..simulation import SimulationResult
 
 __all__ = [
     "maglev",
@@ -255,7 +255,7 @@ def controllers(case: CaseStudy | None = None, *, observer: str = "decoupled",
     ``"dobc_r0"``, ``"dobc_r2"``: (3.25) with r = 0 and r = 2 (Thm 3.3.1, gamma = 0.1, R = 1).
     The r = 0 and rejection laws ignore the ESO's derivative estimates (zero gain on them).
     """
-    from .._controller import controller
+    from ..controllers import controller
     from ..observer import ESO
 
     case = maglev() if case is None else case
@@ -313,7 +313,7 @@ def run_study(scenario: str, *, observer: str = "decoupled", Ts: float = MAGLEV_
     The nonlinear plant (3.22) starts at the operating point with the estimates at zero;
     y = [dI, z_dot, d(gap)] is sampled at ``Ts`` (ZOH ESO), the voltage held (ZOH).
     """
-    from .._simulate import SimulationDiverged, simulate
+    from ..simulation import SimulationDiverged, simulate
 
     _check_scenario(scenario)
     case = maglev() if case is None else case

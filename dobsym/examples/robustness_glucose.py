@@ -56,9 +56,9 @@ from ..errors import ModelError
 from . import glucose_study as gs
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .._controller import Controller
-    from .._simulate import SimulationResult
     from ..campaigns import CampaignResult
+    from ..controllers import Controller
+    from ..simulation import SimulationResult
     from ._base import CaseStudy
 
 __all__ = [
@@ -199,9 +199,9 @@ def glucose_controller(law: str, *, observer: str = "lmi", gamma: float = _GAMMA
     ``"kalman"`` (``Q_w`` scaled by ``kalman_scale``). Built with ``certify=False``: read its
     ``spectral_radius``.
     """
-    from .._controller import controller
-    from .._dobc import dobc, rejection_gain
     from .._validation import check_choice, check_positive
+    from ..controllers import controller
+    from ..feedback import dobc, rejection_gain
     from ..observer import ESO
 
     check_choice("law", law, LAWS)

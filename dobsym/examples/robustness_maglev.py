@@ -42,8 +42,8 @@ from ..errors import ModelError
 from . import maglev_study as ms
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .._controller import Controller
     from ..campaigns import CampaignResult
+    from ..controllers import Controller
     from ._base import CaseStudy
 
 __all__ = ["CONDITIONS", "MAGLEV_CV", "MAGLEV_NOISE_SD", "maglev_campaign",

@@ -65,7 +65,7 @@ from ..errors import ModelError
 from ..lmi import Disk
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .._controller import Controller, PredictorController
+    from ..controllers import Controller, PredictorController
     from ..observer import ESO, ObserverGain
     from ._base import CaseStudy
 
@@ -132,9 +132,9 @@ def maglev_kalman_gain(eso: ESO, Ts: float) -> ObserverGain:
 def maglev_sweep_controller(design: str, Ts: float, case: CaseStudy | None = None) -> Controller:
     """The r = 2 DOBC controller of the sweep for ``design`` at ``Ts`` (uncertified: read its
     ``spectral_radius``); see the module docstring for the designs."""
-    from .._controller import controller
-    from .._dobc import dobc
     from .._validation import check_choice
+    from ..controllers import controller
+    from ..feedback import dobc
     from ..observer import ESO
     from .maglev_study import _GAMMA, _R, THESIS_OBSERVER_GAIN, maglev, observer_gain
 
@@ -153,7 +153,7 @@ def maglev_sweep_controller(design: str, Ts: float, case: CaseStudy | None = Non
 
 def _maglev_run(case: CaseStudy, ctrl: Controller, scenario: str, *, integrator: str,
                 substeps: int) -> dict[str, Any]:
-    from .._simulate import SimulationDiverged, simulate
+    from ..simulation import SimulationDiverged, simulate
     from .maglev_study import _GAMMA, _R, _RAILS, GAP_BOUNDS, MAGLEV_SCENARIOS, metrics
 
     T = MAGLEV_SCENARIOS[scenario]
@@ -274,10 +274,10 @@ def sampled_prediction_table(Omegas: Sequence[float] = (0.5, 2.0, 4.0), *, kind:
     with ``reference``, ``continuous`` (dobsym's continuous-ESO run of
     :func:`~dobsym.examples.delayed_oscillator_study.predictor_study`).
     """
-    from .._controller import predictor_controller
-    from .._simulate import simulate
+    from ..controllers import predictor_controller
     from ..observer import ESO
     from ..predictor import dobp
+    from ..simulation import simulate
     from .delayed_oscillator_study import THESIS_TABLE_5_2, delayed_oscillator, predictor_study
 
     thesis = {r["Omega"]: r["dobp"] for r in THESIS_TABLE_5_2}
@@ -341,8 +341,8 @@ def glucose_kalman_gain(eso: ESO, Ts: float | None = None) -> ObserverGain:
 
 def glucose_observer(eso: ESO, kind: str) -> ObserverGain | np.ndarray:
     """The ESO gain ``kind`` of :func:`glucose_sampled_observers`."""
-    from .._dobc import dobc
     from .._validation import check_choice
+    from ..feedback import dobc
     from ..lmi import lmi_observer_gain
     from .glucose_study import _GAMMA, _R, GLUCOSE_TS, observer_gain
 

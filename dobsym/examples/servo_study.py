@@ -95,7 +95,7 @@ def motor_spec(name: str = "dc_motor") -> Any:
     >>> spec.name, spec.Ts, spec.r
     ('dc_motor', 0.001, 1)
     """
-    from ..design_schema import load_design_file
+    from ..job import load_design_file
 
     try:
         with resources.as_file(resources.files("dobsym.model_files") / f"{name}.toml") as p:
@@ -108,7 +108,7 @@ def servo_plant(model: Any = None, *, friction: float = FRICTION) -> Any:
     """The simulated motor: the model file's dynamics plus the Coulomb friction
     ``friction * tanh(speed / FRICTION_SPEED)`` on the shaft, ``(x, u, d) -> x'`` with d the
     model's w = [load torque, supply voltage disturbance]."""
-    from ..plant import NonlinearPlant
+    from ..model import NonlinearPlant
 
     model = motor_spec().model if model is None else model
     x, u, d = ca.SX.sym("x", 3), ca.SX.sym("u", 1), ca.SX.sym("d", 2)
@@ -148,9 +148,8 @@ def reference(name: str, t: Any) -> np.ndarray:
 def dobc_controller(r: int, spec: Any = None, *, ref: Any = "filter") -> Any:
     """The tracking DOBC of order ``r`` (module docstring) with the study's limits;
     ``ref="derivatives"`` takes [rho, ..., rho^(r)] instead of samples through the filter."""
-    from .._controller import controller
-    from .._dobc import dobc
-    from .._reference_filter import reference_filter
+    from ..controllers import controller
+    from ..feedback import dobc, reference_filter
     from ..observer import ESO
 
     spec = motor_spec() if spec is None else spec
@@ -317,7 +316,7 @@ def metrics(t: np.ndarray, angle: np.ndarray, u: np.ndarray, rho: np.ndarray) ->
 
 def _run(name: str, scenario: str, spec: Any, plant: Any, *, full: bool = False
          ) -> dict[str, np.ndarray]:
-    from .._simulate import simulate
+    from ..simulation import simulate
 
     n = int(round(T_FINAL / TS))
     t = np.arange(n) * TS
@@ -372,7 +371,7 @@ def c_package(out_dir: Path) -> Any:
     """``dobsym design`` of the shipped ``dc_motor_servo.toml`` (the motor, r = 1, the 20 rad/s
     reference filter, 12 V, 200 V/s, C in absolute units around angle = 0.5 rad) into
     ``out_dir``: the :class:`~dobsym.design_job.DesignResult` (``.package`` the C package)."""
-    from ..design_job import run_design
+    from ..job import run_design
 
     return run_design(motor_spec("dc_motor_servo"), out_dir)
 
@@ -383,7 +382,7 @@ def c_replay(result: Any, scenario: str = "step") -> dict[str, np.ndarray]:
     reference in absolute units, and the run's previous input (``set_applied_input``), it
     should give the run's u.
     Returns ``u_python``, ``u_c`` and the run's t."""
-    from ..verify import run_c
+    from ..deploy import run_c
 
     run = _run("dobc_r1", scenario, motor_spec(), servo_plant(), full=True)
     spec = result.spec

@@ -61,8 +61,8 @@ def maglev_scenarios(n: int, seed: int) -> list[dict[str, Any]]:
 
 def maglev_space(case: Any = None) -> Any:
     """The design space of the study (see the module docstring)."""
-    from .._tuning_space import design_space
     from ..observer import ESO
+    from ..tuning import design_space
 
     case = ms.maglev() if case is None else case
     eso = ESO(case.model, 2)
@@ -73,7 +73,7 @@ def maglev_space(case: Any = None) -> Any:
 def compare(size: Mapping[str, Any] = REDUCED, *, workers: int | None = 1) -> dict[str, Any]:
     """Tune by IPOPT and by a grid search of the same budget; the numbers of both, the start
     and the thesis' design on the training and held-out scenarios."""
-    from .._tuning import TuningObjective, tune
+    from ..tuning import TuningObjective, tune
 
     case = ms.maglev()
     sp = maglev_space(case)
@@ -127,8 +127,7 @@ def glucose_compare(size: Mapping[str, Any] = GLUCOSE_REDUCED, *,
     r = 2 settings of the robustness study's trade-off search (Kalman scale x gamma, the DOBC
     of Thm 3.3.1), the best of which is chosen on the training patients by the same index;
     per design the held-out index and the patients with a reading below 54 mg/dl."""
-    from .._tuning import TuningObjective, tune
-    from .._tuning_space import design_space
+    from ..tuning import TuningObjective, design_space, tune
     from . import glucose_study as gs
     from . import robustness_glucose as rg
 
