@@ -92,7 +92,8 @@ def demo_text() -> str:
 def reproduce_gains(out_dir: Path, *, progress: Callable[..., None] | None = None) -> str:
     """Write the MAGLEV and glucose DOBC gains (Secs. 3.5.2, 3.6.1) beside the thesis' values.
 
-    Writes ``gains.md`` (the printed table) and ``gains.json`` (computed values only).
+    Writes ``gains.md`` (the printed tables, as Markdown tables) and ``gains.json`` (computed
+    values only).
     """
     import json
 
@@ -106,8 +107,8 @@ def reproduce_gains(out_dir: Path, *, progress: Callable[..., None] | None = Non
     gd = dobc(g.model, gamma=1e-4, R=1.0, r=2)
     grej = rejection_gain(g.model, gd.Kx, g.model.Cz)
     m = examples.maglev()
-    md = dobc(m.model, gamma=0.1, R=1.0, r=2)
-    mrej = rejection_gain(m.model, md.Kx, [0, 0, 1])
+    md_ = dobc(m.model, gamma=0.1, R=1.0, r=2)
+    mrej = rejection_gain(m.model, md_.Kx, [0, 0, 1])
     text += "\n\n" + "\n".join([
         "Glucose DOBC (thesis Sec. 3.6.1): gamma = 1e-4, R = 1, r = 2",
         f"{'gain':<12}{'dobsym':<42}{'thesis':<30}",
@@ -117,14 +118,37 @@ def reproduce_gains(out_dir: Path, *, progress: Callable[..., None] | None = Non
         f"{'K~_w (3.29)':<12}{_fmt_row(grej[0]):<42}{'[25790]':<30}",
     ])
     data = {
-        "maglev": {"Kx": md.Kx.tolist(), "Kw": [k.tolist() for k in md.Kw],
-                   "rejection": mrej.tolist(), "are_residual": md.are_residual},
+        "maglev": {"Kx": md_.Kx.tolist(), "Kw": [k.tolist() for k in md_.Kw],
+                   "rejection": mrej.tolist(), "are_residual": md_.are_residual},
         "glucose": {"Kx": gd.Kx.tolist(), "Kw": [k.tolist() for k in gd.Kw],
                     "rejection": grej.tolist(), "are_residual": gd.are_residual},
     }
+    md = [
+        "# DOBC gains (Thm 3.3.1) beside the thesis' values",
+        "",
+        "## MAGLEV (Sec. 3.5.2): gamma = 0.1, R = 1, Cz = I3, r = 2",
+        "",
+        f"ARE residual (relative) {md_.are_residual:.2e}; convergence bandwidth "
+        f"min abs eig(Acl) = {md_.convergence_bandwidth:.4g} rad/s.",
+        "",
+        "| gain | dobsym | thesis |",
+        "| --- | --- | --- |",
+        f"| Kx | {_fmt_row(md_.Kx[0])} | {_fmt_row(_MAGLEV_THESIS['Kx'])} |",
+        *(f"| K_w,{i} | {_fmt_row(md_.Kw[i][0])} | {_fmt_row(_MAGLEV_THESIS[f'Kw{i}'])} |"
+          for i in range(3)),
+        f"| K~_w (3.24) | {_fmt_row(mrej[0])} | {_fmt_row(_MAGLEV_THESIS['rejection'])} |",
+        "",
+        "## Glucose (Sec. 3.6.1): gamma = 1e-4, R = 1, r = 2",
+        "",
+        "| gain | dobsym | thesis |",
+        "| --- | --- | --- |",
+        f"| Kx | {_fmt_row(gd.Kx[0])} | [-23.255, -22.434, -31920, 3.0263] |",
+        f"| K_w,0..2 | {_fmt_row([float(k[0, 0]) for k in gd.Kw])} | [1945.3, 3.495e5, 4.438e7] |",
+        f"| K~_w (3.29) | {_fmt_row(grej[0])} | [25790] |",
+    ]
     out_dir = Path(out_dir)
     (out_dir / "gains.json").write_text(json.dumps(data, indent=2))
-    (out_dir / "gains.md").write_text("```\n" + text + "\n```\n")
+    (out_dir / "gains.md").write_text("\n".join(md) + "\n", encoding="utf-8")
     if progress:
         progress(1.0, "done")
     return text

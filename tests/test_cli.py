@@ -51,6 +51,15 @@ def test_reproduce_gains_writes_files(tmp_path, capsys):
     assert abs(data["glucose"]["Kw"][0][0][0] - 1945.3) < 0.05  # thesis Sec. 3.6.1
     assert abs(data["maglev"]["Kx"][0][2] - 40061) < 0.5  # thesis Sec. 3.5.2
     assert "Glucose DOBC" in capsys.readouterr().out
+    md = (tmp_path / "gains" / "gains.md").read_text()
+    assert "```" not in md  # Markdown tables, not a fenced text block
+    tables = [t for t in md.split("\n\n") if t.startswith("| ")]
+    assert len(tables) == 2
+    for t in tables:
+        rows = [[c.strip() for c in r.strip().strip("|").split("|")] for r in t.splitlines()]
+        assert rows[0] == ["gain", "dobsym", "thesis"] and rows[1] == ["---"] * 3
+        assert all(len(r) == 3 for r in rows)
+    assert "| K_w,0..2 | [1945.3, " in md  # thesis Sec. 3.6.1, ours to its digits
 
 
 def test_reproduce_servo_writes_the_table_json_and_figures(tmp_path, capsys):

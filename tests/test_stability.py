@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import re
 from decimal import Decimal
 
 import numpy as np
@@ -592,8 +593,19 @@ def test_unstable_phi_c_is_infeasible_result(model, eso):
 def test_reproduce_writes_figure_and_table(tmp_path):
     text = cs.reproduce(tmp_path, progress=lambda f, m="": None)
     assert (tmp_path / "fig_4_3.png").stat().st_size > 10_000
-    md = (tmp_path / "stability_table.md").read_text()  # Markdown (issue 12), text block
-    assert md.split("```text\n", 1)[1].split("\n```", 1)[0].strip() == text.strip()
+    md = (tmp_path / "stability_table.md").read_text()
+    # Markdown tables, not a fenced text block: every table row has the header's cell count
+    assert "```" not in md and md.startswith("# Sec. 4.4.2")
+    tables = [t for t in md.split("\n\n") if t.startswith("| ")]
+    assert len(tables) == 3
+    for t in tables:
+        rows = [[c.strip() for c in r.strip().strip("|").split("|")] for r in t.splitlines()]
+        assert rows[1] == ["---"] * len(rows[0])
+        assert all(len(r) == len(rows[0]) for r in rows)
+    # ours to the 2 decimals the thesis prints, beside its 10.17
+    assert re.search(r"\| instability threshold \(eigenvalues of the loop\) \| 10\.1[67]\d* "
+                     r"\| 10\.17 \|", md)
+    assert "| P_0 | " in md and "| [1, 0.14, -0.052; 0.14, 13.4, -0.7; -0.052, -0.7, 0.15] |" in md
     assert "10.17" in text and "10.04" in text
     # E_0 of Table 4.1 from (4.11) as printed, beside the thesis' P_0, tau_0 and cond(P_0)
     assert "cond(P_0)" in text and "alpha 0.111" in text

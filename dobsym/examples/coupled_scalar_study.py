@@ -39,6 +39,8 @@ __all__ = [
     "simulate_coupled",
     "stability_loop",
     "stability_study",
+    "study_markdown",
+    "study_table",
 ]
 
 #: The numbers printed in Sec. 4.4.2 and Table 4.1 (beta = 2). ``alpha_0`` is not printed: it
@@ -332,10 +334,66 @@ def study_figure(st: StabilityStudy):
     return fig
 
 
+def study_markdown(st: StabilityStudy) -> str:
+    """Sec. 4.4.2 and Table 4.1 as Markdown tables, ours beside the thesis' (the content of
+    :func:`study_table`)."""
+    T = COUPLED_THESIS
+    c = st.table_certificate
+    lines = [
+        "# Sec. 4.4.2: Thm 4.2.1 on the coupled scalar system",
+        "",
+        "rho = 1, bounds (4.15).",
+        "",
+        "| quantity | dobsym | thesis |",
+        "| --- | --- | --- |",
+        f"| LMI-certified beta limit, (4.8)+(4.9) | {st.beta_lmi:.3f} "
+        f"(delta {st.delta_lmi:.3g}) | {T['beta_lmi']} |",
+        f"| LMI-certified beta limit, (4.8) alone | {st.beta_lmi_no_ball:.3f} "
+        f"(delta {st.delta_lmi_no_ball:.3g}) | {T['beta_lmi']} |",
+        f"| instability threshold (eigenvalues of the loop) | {st.beta_unstable:.4f} "
+        f"| {T['beta_unstable']} |",
+        f"| stability limit without K_w0 w_hat (u = -2 x_hat) | "
+        f"{st.beta_no_compensation:.4f} | {T['beta_no_compensation']} |",
+        "",
+        "## Table 4.1 (beta = 2)",
+        "",
+        f"delta_inf, delta_0 and alpha_0 fixed at the thesis' values; certified: {c.feasible}.",
+        "",
+        "| quantity | dobsym | thesis |",
+        "| --- | --- | --- |",
+    ]
+    for tag, sol, key in (("inf", c.attractive, "_inf"), ("0", c.initial, "_0")):
+        if sol is None:
+            lines.append(f"| E_{tag} | no certified solution | |")
+            continue
+        lines.append(f"| P_{tag} | {_fmt_matrix(sol.P)} | {_fmt_matrix(T['P' + key])} |")
+        for name, val in (("delta", sol.delta), ("tau", sol.tau), ("gamma_1", sol.gamma_1),
+                          ("gamma_2", sol.gamma_2)):
+            lines.append(f"| {name}_{tag} | {val:.4g} | {T[name + key]} |")
+        if tag == "0":
+            lines.append(f"| cond(P_0) | {np.linalg.cond(sol.P):.4g} | {T['cond_P0']} "
+                         f"(of the printed P_0) |")
+            lines.append(f"| alpha_0, gamma | {sol.alpha:.4g}, {sol.gamma:.5g} | |")
+        lines.append(f"| radius of E_{tag}^perp (LHS of 4.9) | {sol.radius_x:.4g} | |")
+    lines += ["", "(4.11) as printed: min gamma, P_0 = alpha P, I <= P <= gamma I, (4.9) held; "
+              "among the P_0 of that gamma, the one with the smallest P_0,xx.", "",
+              "| search | alpha_0 | gamma | delta_0 | tau_0 | P_0 |",
+              "| --- | --- | --- | --- | --- | --- |"]
+    for label, cc in (("alpha optimised, delta_0 = 0.5", st.alpha_certificate),
+                      ("alpha and delta searched", st.certificate)):
+        e0 = None if cc is None else cc.initial
+        if e0 is not None:
+            lines.append(f"| {label} | {e0.alpha:.4g} | {e0.gamma:.5g} | {e0.delta:.4g} | "
+                         f"{e0.tau:.4g} | {_fmt_matrix(e0.P)} |")
+    lines += ["", "Table 4.1's P_0 is (4.11) solved at alpha = 0.111; it is not the optimum over "
+              "alpha: gamma falls further, down to the alpha above, (4.9) staying an equality."]
+    return "\n".join(lines) + "\n"
+
+
 def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = None) -> str:
     """Reproduce Sec. 4.4.2 into ``out_dir``: ``fig_4_3.png``, ``stability_table.md`` (the
-    printed table, as a Markdown text block) and ``stability.json``; returns the text table
-    (ours beside the thesis')."""
+    printed table as Markdown tables) and ``stability.json``; returns the text table (ours
+    beside the thesis')."""
     import json
 
     out = Path(out_dir)
@@ -349,8 +407,7 @@ def reproduce(out_dir: Path, *, progress: Callable[[float, str], None] | None = 
 
     plt.close(fig)
     text = study_table(st)
-    (out / "stability_table.md").write_text(
-        "# Sec. 4.4.2: Thm 4.2.1 on the coupled scalar system\n\n```text\n" + text + "\n```\n")
+    (out / "stability_table.md").write_text(study_markdown(st), encoding="utf-8")
     c = st.table_certificate
     data = {
         "beta_lmi": st.beta_lmi, "delta_lmi": st.delta_lmi,
