@@ -20,7 +20,9 @@ from .controllers import (
     controller,
     controller_iosystem,
     controller_statespace,
+    load,
     predictor_controller,
+    save,
 )
 from .deploy import (
     ClosedLoopTrace,
@@ -111,6 +113,8 @@ from .tuning import (
 )
 
 __all__ = [
+    "load",
+    "save",
     "ArgumentTypeError",
     "CBuildError",
     "CPackage",

@@ -41,8 +41,8 @@ REPRODUCERS: dict[str, str] = {
     "stability": "dobsym.examples.coupled_scalar_study:reproduce",
     "predictor": "dobsym.examples.delayed_oscillator_study:reproduce",
     "robustness": "dobsym.examples.robustness_study:reproduce",
-    "tuning": "dobsym.examples.tuning_study:reproduce",  # issue 16: differentiable tuning
-    "servo": "dobsym.examples.servo_study:reproduce",  # issue 15: DC motor servo vs PID/ADRC
+    "tuning": "dobsym.examples.tuning_study:reproduce",  # differentiable tuning, MAGLEV (Sec. 3.5)
+    "servo": "dobsym.examples.servo_study:reproduce",  # DC motor servo vs PID/ADRC, no thesis case
 }
 #: studies with a reduced default size and a full one (``dobsym reproduce NAME --full``)
 _FULL_SIZE = ("robustness",)

@@ -313,6 +313,12 @@ def solve_preview_ocp(
     ------
     SolverError
         IPOPT did not succeed; ``.status`` carries its return status.
+
+    See Also
+    --------
+    backward_sweep : The same problem by the Riccati and costate equations (3.4).
+    preview_control : The infinite-horizon law (3.9) the solution tends to.
+    closed_loop_cost : The cost (2.9) of a law in closed loop.
     """
     model = _check_model(model)
     T_ = check_positive("T", T)
@@ -428,7 +434,19 @@ class BackwardSweep:
     terminal: str
 
     def u(self, x: ArrayLike, index: int = 0) -> np.ndarray:
-        """The optimal control (3.3) at t[index]: Kv (S(t) x + v(t))."""
+        """The optimal control (3.3) at t[index]: Kv (S(t) x + v(t)).
+
+        Parameters
+        ----------
+        x : array_like (n,)
+            The state at ``t[index]``.
+        index : int
+            Which instant of ``t`` (default 0, the start t0).
+
+        Returns
+        -------
+        ndarray (m,)
+        """
         xv = as_vector("x", x, size=self.S.shape[1], error=ModelError)
         return self.Kv @ (self.S[index] @ xv + self.v[index])
 
@@ -453,9 +471,34 @@ def backward_sweep(
     tends to (3.9) as T grows). On each of the ``steps`` intervals w is replaced by its
     degree-5 interpolating polynomial at Gauss-Legendre nodes (a parameter of the integrator).
 
+    Parameters
+    ----------
+    model : DisturbedModel
+        The disturbed model (2.8).
+    gamma, R :
+        Weights of (2.9); ``R=None`` is the identity.
+    w : callable or (t_samples, w_samples)
+        The known disturbance on [t0, t0 + T].
+    T : float
+        Horizon length (> 0).
+    t0 : float
+        Initial time (w is evaluated at absolute times; default 0).
+    terminal : {"are", "zero"}
+        The terminal condition S(T): S_T of the ARE (3.2) (default) or zero.
+    steps : int
+        Number of intervals of the output grid (>= 1, default 100).
+    rtol : float
+        Relative tolerance of CVODES (default 1e-12; the absolute one is 1e-3 rtol).
+
     Returns
     -------
     BackwardSweep
+
+    See Also
+    --------
+    solve_preview_ocp : The same problem by direct transcription with IPOPT.
+    preview_control : The infinite-horizon law (3.9).
+    dobc : The ARE solution S_T (3.2) and the gain Kv.
     """
     model = _check_model(model)
     T_ = check_positive("T", T)
@@ -574,6 +617,19 @@ def closed_loop_cost(
         preview-optimal law is exactly the minimizer over the window.
     n_eval : int
         Number of output instants.
+    rtol : float
+        Relative tolerance of the DOP853 integration (default 1e-10; the absolute one is
+        1e-2 rtol max(1, ||x0||_inf)).
+
+    Returns
+    -------
+    ClosedLoopCost
+
+    See Also
+    --------
+    preview_law : The preview-optimal law (3.9) as a ``law(t, x)``.
+    solve_preview_ocp : The open-loop optimum over the window.
+    simulate : Sampled-data closed loops on nonlinear plants.
     """
     model = _check_model(model)
     T_ = check_positive("T", T)

@@ -159,7 +159,17 @@ class ControlHistory:
 
     @classmethod
     def sampled(cls, values: Any, Ts: float, *, t0: float = 0.0) -> ControlHistory:
-        """The ZOH record of samples ``values[k]`` issued at ``t0 + k Ts`` (covers one more Ts)."""
+        """The ZOH record of samples ``values[k]`` issued at ``t0 + k Ts`` (covers one more Ts).
+
+        Parameters
+        ----------
+        values : array_like (K,) or (K, m)
+            The input samples, one row per sample (a 1-D array for m = 1).
+        Ts : float
+            The sample time (> 0).
+        t0 : float
+            The instant of the first sample (default 0).
+        """
         T = check_positive("Ts", Ts)
         vals = as_array("values", values)
         if vals.ndim == 1:
@@ -172,6 +182,15 @@ class ControlHistory:
         """A new record with the switch ``u`` at ``t`` (>= the last switch), held until ``end``.
 
         ``end`` defaults to ``t``; a switch at exactly the last instant replaces its value.
+
+        Parameters
+        ----------
+        t : float
+            The switching instant, not before the last one.
+        u : array_like (m,)
+            The input applied from ``t`` on.
+        end : float, optional
+            The end of the new record (default ``t``).
         """
         t_ = check_finite("t", t)
         u_ = as_vector("u", u, size=self.m)
@@ -188,7 +207,13 @@ class ControlHistory:
 
     def since(self, t: float) -> ControlHistory:
         """The record restricted to ``[t, end]`` (older pieces dropped): a sliding window for
-        long simulations, where :meth:`append` on an ever-growing record would cost O(N)."""
+        long simulations, where :meth:`append` on an ever-growing record would cost O(N).
+
+        Parameters
+        ----------
+        t : float
+            The new start, inside the record.
+        """
         t_ = check_finite("t", t)
         self._check_covers(t_, t_)
         k = max(int(np.searchsorted(self.times, t_, side="right")) - 1, 0)
@@ -197,7 +222,17 @@ class ControlHistory:
         return ControlHistory(times, self.values[k:], end=self.end)
 
     def value(self, t: float) -> np.ndarray:
-        """u(t) of the record (right-continuous ZOH)."""
+        """u(t) of the record (right-continuous ZOH).
+
+        Parameters
+        ----------
+        t : float
+            An instant inside ``[start, end]``.
+
+        Returns
+        -------
+        ndarray (m,)
+        """
         t_ = check_finite("t", t)
         self._check_covers(t_, t_)
         k = int(np.searchsorted(self.times, t_, side="right")) - 1
@@ -217,6 +252,11 @@ class ControlHistory:
         """The constant pieces of u on ``[a, b]``: arrays ``(starts, stops, values)``.
 
         Raises ValueError when the record does not cover ``[a, b]``.
+
+        Parameters
+        ----------
+        a, b : float
+            The interval, a <= b, inside the record.
         """
         a_ = check_finite("a", a)
         b_ = check_finite("b", b)
@@ -374,16 +414,39 @@ class DOBP:
 
         ``a`` and ``b`` are measured from the prediction instant (0 <= a <= b <= Dt); the
         thesis' Gamma_u(t~_k, t~_{k+1}) is ``Gamma_u(t~_k - t, t~_{k+1} - t)``. Exact (Van Loan).
+
+        Parameters
+        ----------
+        a, b : float
+            The interval, in time from the prediction instant (0 <= a <= b <= Dt).
+
+        Returns
+        -------
+        ndarray (n, m)
         """
         return np.array(self._ctrl.gamma_u(check_finite("a", a), check_finite("b", b)))
 
     def control_term(self, history: ControlHistory, t: float) -> np.ndarray:
         """The control integral of (5.2) as the sum (5.3) over the record's pieces on
-        ``[t - h, t + Dt - h]`` (Def. 5.1), exactly. Returns an (n,) array."""
+        ``[t - h, t + Dt - h]`` (Def. 5.1), exactly. Returns an (n,) array.
+
+        Parameters
+        ----------
+        history : ControlHistory
+            The record of the inputs, covering [t - h, t + Dt - h] (Def. 5.1).
+        t : float
+            The prediction instant.
+        """
         return self._ctrl.term(history, t)
 
     def xi(self, eta_hat: ArrayLike) -> np.ndarray:
-        """xi = Psi(Dt) eta_hat, the ESO output (5.14b). Returns an (n,) array."""
+        """xi = Psi(Dt) eta_hat, the ESO output (5.14b). Returns an (n,) array.
+
+        Parameters
+        ----------
+        eta_hat : array_like (n + (r+1) q,)
+            The ESO estimate [x_hat; w_hat_r] at the prediction instant.
+        """
         e = as_vector("eta_hat", eta_hat, size=self.Psi.shape[1])
         return self.Psi @ e
 
@@ -394,17 +457,52 @@ class DOBP:
 
         ``w_hat_r`` stacks [w, w', ..., w^{(r)}] ((r+1) q entries) or is an (r+1, q) array whose
         row i is the i-th derivative. ``history`` must cover [t - h, t + Dt - h].
+
+        Parameters
+        ----------
+        x_hat : array_like (n,)
+            The estimate of x(t).
+        w_hat_r : array_like ((r+1) q,) or (r+1, q)
+            The estimates of w(t) and its first r derivatives.
+        history : ControlHistory
+            The record of the inputs, covering [t - h, t + Dt - h] (Def. 5.1).
+        t : float
+            The prediction instant.
+
+        Returns
+        -------
+        ndarray (n,)
         """
         x, w = as_estimates(x_hat, w_hat_r, n=self.model.n, q=self.model.q, r=self.r)
         return self.Phi @ x + self.Gamma_w_stacked @ w + self.control_term(history, t)
 
     def predict_eso(self, eta_hat: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
-        """x_hat(t + Dt) = Psi(Dt) eta_hat(t) + Gamma_u u_{0-N}, the ESO-based predictor (5.16)."""
+        """x_hat(t + Dt) = Psi(Dt) eta_hat(t) + Gamma_u u_{0-N}, the ESO-based predictor (5.16).
+
+        Parameters
+        ----------
+        eta_hat : array_like (n + (r+1) q,)
+            The ESO estimate [x_hat; w_hat_r] at t.
+        history : ControlHistory
+            The record of the inputs, covering [t - h, t + Dt - h] (Def. 5.1).
+        t : float
+            The prediction instant.
+
+        Returns
+        -------
+        ndarray (n,)
+        """
         return self.xi(eta_hat) + self.control_term(history, t)
 
     def input_gains(self, Ts: float) -> np.ndarray:
         """The (N, n, m) gains Gamma_u(j Ts, (j+1) Ts), j = 0..N-1, N = Dt / Ts, of (5.16) for a
-        sampled controller (see :meth:`function`)."""
+        sampled controller (see :meth:`function`).
+
+        Parameters
+        ----------
+        Ts : float
+            The sample time; Dt and h must be whole numbers of samples (ModelError otherwise).
+        """
         N, _ = self._samples(Ts)
         T = float(Ts)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -440,6 +538,11 @@ class DOBP:
         d = h / Ts (the first min(d, N) rows are past inputs, the rest are planned ones when
         Dt > h). N = Dt / Ts. Both Dt and h must be whole numbers of samples (ValueError
         otherwise). SX-based, so that it can be generated as C.
+
+        Parameters
+        ----------
+        Ts : float
+            The sample time of the controller.
         """
         N, _ = self._samples(Ts)
         m = self.model.m
@@ -458,6 +561,16 @@ class DOBP:
         R_r = int_0^Dt Gamma_{w,r}(tau) w^{(r+1)}(t + Dt - tau) d tau and Gamma_{w,r}(tau) =
         tau^{r+1}/(r+1)! Gamma~(tau) with Gamma~(0) = Bw; mu = max ||Gamma~(tau)|| (the
         normalised matrix that the thesis writes as Gamma_{w,r}(t + Dt - s) B1 in (5.13)).
+
+        Parameters
+        ----------
+        eps : float
+            The bound >= 0 on ||w^{(r+1)}(t)|| (Asm. 5.1).
+
+        Returns
+        -------
+        float
+            The bound on ||R_r(t)||, in units of x.
         """
         e = check_positive("eps", eps, allow_zero=True)
         r, Dt = self.r, self.horizon
@@ -518,6 +631,13 @@ def dobp(model: DisturbedModel, horizon: float, *, r: int) -> DOBP:
     >>> P = dobsym.dobp(G, 0.5, r=3)
     >>> P.Psi.shape
     (2, 6)
+
+    See Also
+    --------
+    dobp_observer_gain : An ESO gain for the predictor (Sec. 5.3).
+    predictor_controller : The sampled ESO + DOBP controller with an FSA law (5.19).
+    lechappe_predictor : A baseline predictor of Table 5.1.
+    sanz_predictor : The other baseline of Table 5.1.
     """
     model = _check_model(model)
     Dt = _check_horizon(horizon)
@@ -539,11 +659,26 @@ def dobp_observer_gain(predictor: DOBP, region: LMIRegion, *,
     """ESO gain L for the predictor (Sec. 5.3): Lemma 3.4.1 with (3.20b) replaced by
     P - alpha Psi(Dt)^T Psi(Dt) >= 0, i.e. :func:`dobsym.lmi_observer_gain` with K = Psi(Dt).
 
+    Parameters
+    ----------
+    predictor : DOBP
+        The predictor; the ESO is that of its model and order r.
+    region : LMIRegion
+        Where the observer eigenvalues must lie (:class:`~dobsym.Disk`, ...).
+    delta : float, optional
+        The decay rate of (3.20a); None: searched, as for :func:`dobsym.lmi_observer_gain`.
+
     Returns
     -------
     ObserverLMI
         What :func:`dobsym.lmi_observer_gain` returns: an :class:`~dobsym.ObserverGain`
         (its ``L``, ``eigenvalues``, ``method="lmi"``) with alpha, delta and the margins.
+
+    See Also
+    --------
+    lmi_observer_gain : Lemma 3.4.1 for any output K of the error system.
+    dobp : The predictor whose Psi(Dt) is the bounded output.
+    predictor_controller : Combines the gain with the predictor into a controller.
     """
     from .lmi import (
         lmi_observer_gain,  # design-time dependency on cvxpy, imported lazily
@@ -575,21 +710,60 @@ class LechappePredictor:
     _ctrl: _ControlIntegral = field(repr=False, compare=False, default=None)  # type: ignore[assignment]
 
     def x_p(self, x: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
-        """The disturbance-free prediction x_p(t) of Table 5.1."""
+        """The disturbance-free prediction x_p(t) of Table 5.1.
+
+        Parameters
+        ----------
+        x : array_like (n,)
+            The measured state x(t).
+        history : ControlHistory
+            The record of the inputs, covering [t - h, t + Dt - h] (Def. 5.1).
+        t : float
+            The prediction instant.
+        """
         xv = as_vector("x", x, size=self.model.n)
         return self.Phi @ xv + self._ctrl.term(history, t)
 
     def predict(
         self, x: ArrayLike, x_past: ArrayLike, history: ControlHistory, t: float
     ) -> np.ndarray:
-        """x_hat(t + Dt) from x(t), x_past = x(t - Dt) and the control record."""
+        """x_hat(t + Dt) from x(t), x_past = x(t - Dt) and the control record.
+
+        Parameters
+        ----------
+        x : array_like (n,)
+            The measured state x(t).
+        x_past : array_like (n,)
+            The measured state x(t - Dt).
+        history : ControlHistory
+            The record of the inputs, covering [t - Dt - h, t + Dt - h].
+        t : float
+            The prediction instant.
+        """
         xv = as_vector("x", x, size=self.model.n)
         t_ = check_finite("t", t)
         return self.x_p(xv, history, t_) + xv - self.x_p(x_past, history, t_ - self.horizon)
 
 
 def lechappe_predictor(model: DisturbedModel, horizon: float) -> LechappePredictor:
-    """The baseline predictor of Léchappé et al. 2015 (Table 5.1) for horizon Dt."""
+    """The baseline predictor of Léchappé et al. 2015 (Table 5.1) for horizon Dt.
+
+    Parameters
+    ----------
+    model : DisturbedModel
+        The disturbed model (5.1) (its ``delay`` is the input delay h).
+    horizon : float
+        Dt >= 0.
+
+    Returns
+    -------
+    LechappePredictor
+
+    See Also
+    --------
+    dobp : The DOBP of Thm 5.2.1 it is compared with (Sec. 5.4).
+    sanz_predictor : The other baseline of Table 5.1.
+    """
     model = _check_model(model)
     Dt = _check_horizon(horizon)
     ctrl = _ControlIntegral.build(model, Dt)
@@ -629,6 +803,11 @@ class SanzPredictor:
 
         ``w_hat_r`` is one stacked estimate ((r+1) q,) or a time-major array of them
         (k, (r+1) q); returns (q,) or (k, q).
+
+        Parameters
+        ----------
+        w_hat_r : array_like ((r+1) q,) or (k, (r+1) q)
+            The stacked ESO estimates [w; w'; ...; w^{(r)}] at t, or one row per instant.
         """
         q, r, Dt = self.model.q, self.r, self.horizon
         W = as_array("w_hat_r", w_hat_r)
@@ -644,7 +823,17 @@ class SanzPredictor:
 
     def integral(self, w_bar_window: ArrayLike) -> np.ndarray:
         """Trapezoidal int_{t-Dt}^{t} e^{A(t-s)} Bw w_bar(s) ds from the samples of w_bar at
-        ``t + nodes`` (array (intervals + 1, q), oldest first)."""
+        ``t + nodes`` (array (intervals + 1, q), oldest first).
+
+        Parameters
+        ----------
+        w_bar_window : array_like (intervals + 1, q)
+            w_bar at the instants ``t + nodes``, oldest first (a 1-D array for q = 1).
+
+        Returns
+        -------
+        ndarray (n,)
+        """
         q = self.model.q
         W = as_array("w_bar_window", w_bar_window)
         if W.ndim == 1 and q == 1:
@@ -654,14 +843,36 @@ class SanzPredictor:
         return np.einsum("jnq,jq->n", self.weights, W)
 
     def x_p(self, x: ArrayLike, history: ControlHistory, t: float) -> np.ndarray:
-        """The disturbance-free prediction x_p(t) of Table 5.1."""
+        """The disturbance-free prediction x_p(t) of Table 5.1.
+
+        Parameters
+        ----------
+        x : array_like (n,)
+            The measured state x(t).
+        history : ControlHistory
+            The record of the inputs, covering [t - h, t + Dt - h] (Def. 5.1).
+        t : float
+            The prediction instant.
+        """
         xv = as_vector("x", x, size=self.model.n)
         return self.Phi @ xv + self._ctrl.term(history, t)
 
     def predict(
         self, x: ArrayLike, w_bar_window: ArrayLike, history: ControlHistory, t: float
     ) -> np.ndarray:
-        """x_hat(t + Dt) from x(t), the w_bar samples on [t - Dt, t] and the control record."""
+        """x_hat(t + Dt) from x(t), the w_bar samples on [t - Dt, t] and the control record.
+
+        Parameters
+        ----------
+        x : array_like (n,)
+            The measured state x(t).
+        w_bar_window : array_like (intervals + 1, q)
+            w_bar at the instants ``t + nodes`` (see :meth:`integral`).
+        history : ControlHistory
+            The record of the inputs, covering [t - h, t + Dt - h] (Def. 5.1).
+        t : float
+            The prediction instant.
+        """
         return self.x_p(x, history, t) + self.integral(w_bar_window)
 
 
@@ -669,7 +880,28 @@ def sanz_predictor(
     model: DisturbedModel, horizon: float, *, r: int, intervals: int = 100
 ) -> SanzPredictor:
     """The baseline predictor of Sanz et al. 2016 (Table 5.1) for horizon Dt, with the
-    Taylor future-disturbance estimate of order r and the trapezoidal rule on ``intervals``."""
+    Taylor future-disturbance estimate of order r and the trapezoidal rule on ``intervals``.
+
+    Parameters
+    ----------
+    model : DisturbedModel
+        The disturbed model (5.1) (its ``delay`` is the input delay h).
+    horizon : float
+        Dt >= 0.
+    r : int
+        Order of the Taylor estimate w_bar (derivatives w, ..., w^{(r)} of the ESO).
+    intervals : int
+        Number of trapezoid intervals on [t - Dt, t] (>= 1; default 100, as in Sec. 5.4).
+
+    Returns
+    -------
+    SanzPredictor
+
+    See Also
+    --------
+    dobp : The DOBP of Thm 5.2.1 it is compared with (Sec. 5.4).
+    lechappe_predictor : The other baseline of Table 5.1.
+    """
     model = _check_model(model)
     Dt = _check_horizon(horizon)
     r_ = check_int("r", r)

@@ -21,7 +21,7 @@ PKG = Path(dobsym.__file__).resolve().parent
 #: layer of every top-level component of the package: a sub-package or a single module
 LAYERS: dict[str, int] = {
     # 0: foundations (shared by every layer, private modules included)
-    "errors": 0, "_validation": 0, "_linalg": 0, "_version": 0, "_moved": 0,
+    "errors": 0, "_validation": 0, "_linalg": 0, "_version": 0, "_moved": 0, "_persist": 0,
     "templates": 0,  # package data: the C templates (codegen/templates in the source tree)
     # 1: model
     "model": 1, "noise": 1,
@@ -57,6 +57,9 @@ REVIEWED: dict[str, str] = {
     "campaigns/_campaign.py": "campaign: the fan-out over engines and the chunk cache use",
     "tuning/_tune.py": "tune: the problem, the objective and the optimizer loop",
     "lmi/_continuous.py": "the LMI regions and Lemma 3.4.1",
+    "observer/_eso.py": "the high-order ESO (3.17a)/(3.18) and its gain designs: placement, "
+                        "bandwidth, Kalman, discretization",
+    "controllers/_base.py": "the one SampledController interface and what every kind shares",
 }
 
 

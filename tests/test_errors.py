@@ -312,6 +312,11 @@ CASES: dict[str, tuple[Callable[[dict], object], str]] = {
         dobsym.design_space(e["model"], r=0, Ts=0.01, gamma=1.0, observer=e["L"].L),
         e["plant"], [{}], dobsym.TuningObjective.cost(1.0), t_final=0.1, max_radius=2.0),
         "max_radius"),
+    # persistence
+    "save kind": (lambda e: dobsym.save(object(), "x.json"), "save"),
+    "save path": (lambda e: dobsym.save(dobsym.dobc(e["model"], 1.0), 7), "path"),
+    "load path": (lambda e: dobsym.load(["x.json"]), "path"),
+    "load missing": (lambda e: dobsym.load("/nonexistent/dobsym/design.json"), "path"),
 }
 
 

@@ -528,8 +528,13 @@ def campaign(
         workers take them; a job that does not pickle (a user's object) runs only on
         in-process workers (``LocalCluster(processes=False)``), through a registry of this
         process.
+    client : distributed.Client, optional
+        The Dask client of ``engine="dask"`` (required there, ignored by the other engines).
+    workers : int, optional
+        The size of the thread or process pool (default: ``os.cpu_count()``); ignored by
+        ``engine="dask"``, whose workers are the cluster's.
     chunk : int
-        Runs per chunk (the unit of parallel work and of the cache).
+        Runs per chunk (the unit of parallel work and of the cache; default 8).
     cache_dir : path, optional
         Where the finished chunks are kept (see the module docstring); a campaign restarted
         with the same arguments reads them instead of recomputing.
@@ -540,6 +545,9 @@ def campaign(
         instants (memory N x fan_points; ``result.fan``, ``result.fan_chart()``): ``"z"``
         (column 0), ``("y", 1)``, ``("x", 2)`` or ``("x", state name)``; signals as in
         :class:`~dobsym.SimulationResult`.
+    fan_points : int
+        The most instants of the common fan grid (>= 2, default 400): evenly spaced over
+        [0, t_final], and no more than the instants of the simulation grid.
     progress : bool or callable, optional
         True: a one-line text bar on stderr (runs done / total, elapsed time, ETA). A
         callable: ``progress(chunks_done, chunks_total)`` after each chunk (cached ones
@@ -553,6 +561,12 @@ def campaign(
     -------
     CampaignResult
         A run that diverges (or fails) is recorded with its reason; the others complete.
+
+    See Also
+    --------
+    simulate : One closed loop, the unit every run of the campaign is.
+    CampaignResult : The per-run metrics, statuses, traces and fan.
+    tune : Gradient tuning of the design over the same kind of scenarios.
     """
     t_start = time.perf_counter()
     check_choice("engine", engine, _ENGINES)

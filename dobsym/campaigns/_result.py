@@ -118,7 +118,20 @@ class CampaignResult:
 
     def quantiles(self, q: Sequence[float] = (0.05, 0.5, 0.95), *,
                   metrics: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-        """Quantiles ``q`` (in [0, 1]) of each metric over the finished runs (NaN if none)."""
+        """Quantiles ``q`` (in [0, 1]) of each metric over the finished runs (NaN if none).
+
+        Parameters
+        ----------
+        q : sequence of float
+            The quantile levels, each in [0, 1] (default the 5, 50 and 95 % levels).
+        metrics : sequence of str, optional
+            The metrics to summarize (default: all of ``self.metrics``).
+
+        Returns
+        -------
+        dict of str to ndarray (len(q),)
+            The quantiles of each metric, in the order of ``q``.
+        """
         qs = np.asarray(q, dtype=float).reshape(-1)
         if qs.size == 0 or not np.all((qs >= 0) & (qs <= 1)):
             raise ModelError(f"q must be quantiles in [0, 1]; got {q!r}")
@@ -147,7 +160,15 @@ class CampaignResult:
         return pd.DataFrame(cols)
 
     def plot(self, metrics: Sequence[str] | None = None, *, bins: int = 30) -> Any:
-        """Histograms of the metric distributions over the finished runs; returns the Figure."""
+        """Histograms of the metric distributions over the finished runs; returns the Figure.
+
+        Parameters
+        ----------
+        metrics : sequence of str, optional
+            The metrics to plot, one panel each (default: all of ``self.metrics``).
+        bins : int
+            The number of histogram bins per panel (default 30).
+        """
         import matplotlib.pyplot as plt
 
         names = list(self.metrics) if metrics is None else list(metrics)
@@ -181,7 +202,19 @@ class CampaignResult:
         """The fan chart of ``campaign(fan=...)``: the median over the finished runs of the
         kept signal against time, quantile ``bands`` around it (shaded, the outer ones
         lighter) and up to ``traces`` of the runs in ``keep_traces`` on top; returns the
-        Figure."""
+        Figure.
+
+        Parameters
+        ----------
+        bands : sequence of (float, float)
+            Quantile pairs ``(lo, hi)``, 0 <= lo < hi <= 1, each shaded between the two
+            quantiles of the runs at every instant (default the 5-95 % and 25-75 % bands).
+        traces : int
+            How many of the kept runs (``result.traces``, lowest run index first) to draw on
+            top (default 3; 0 draws none).
+        ax : matplotlib Axes, optional
+            The axes to draw on (default: a new figure).
+        """
         import matplotlib.pyplot as plt
 
         if not self.fan:

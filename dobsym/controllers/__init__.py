@@ -29,6 +29,7 @@ from ._io import (
     reference_samples,
     rest_state,
 )
+from ._persist import load, save
 from ._runtime import ControllerRuntime
 
 __all__ = [
@@ -53,9 +54,11 @@ __all__ = [
     "limit_rate",
     "limits",
     "linear_map",
+    "load",
     "operating_point",
     "predictor_controller",
     "reference_input",
     "reference_samples",
     "rest_state",
+    "save",
 ]

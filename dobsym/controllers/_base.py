@@ -11,8 +11,10 @@ None of them tells the kinds apart.
 from __future__ import annotations
 
 import copyreg
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -230,6 +232,27 @@ class SampledController:
 
         return ControllerRuntime(self)
 
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+        """Write the controller to ``path`` as a dobsym design file (versioned JSON with its
+        arrays and a digest); :func:`dobsym.load` reads it back, equal bit for bit.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A new file (an existing one is replaced only with ``overwrite``, and only when
+            dobsym wrote it).
+        overwrite : bool
+            Replace an existing dobsym design file.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
+        from ._persist import save
+
+        return save(self, path, overwrite=overwrite)
+
     def rest_state(self, y: ArrayLike, u: ArrayLike, *,
                    ref: ArrayLike | None = None) -> RestState:
         """The controller state at rest at a measured steady state, absolute units: the plant
@@ -241,26 +264,71 @@ class SampledController:
         tracked output at rest (``Sr rho = Cz x``, least squares). ``eta`` and ``u_prev`` are
         what ``<name>_init`` and :meth:`ControllerRuntime.reset` take; stepping with
         ``ref`` held then leaves u at ``u`` on the design model (a bumpless start).
+
+        Parameters
+        ----------
+        y : array_like (p,)
+            The measurement at rest, absolute units (the operating point's ``y_op`` is
+            subtracted).
+        u : array_like (m,)
+            The input that holds the plant at rest, absolute units.
+        ref : array_like (n_rho,), optional
+            The reference at rest (absolute units) of a controller with a reference input;
+            default the tracked output at rest. Refused (ModelError) without a reference input.
+
+        Returns
+        -------
+        RestState
+            ``eta``, ``u_prev``, ``ref`` (absolute units) and the steady-state ``residual``.
         """
         return rest_state(self, y, u, ref)
 
     def to_statespace(self, *, continuous: bool = False, name: str | None = None) -> Any:
         """The controller's linear realisation as a python-control ``StateSpace``: see
-        :func:`dobsym.controller_statespace` (``continuous``, ``name`` as there)."""
+        :func:`dobsym.controller_statespace`.
+
+        Parameters
+        ----------
+        continuous : bool
+            The continuous realisation of a continuous-time controller (``Ts=None``); default
+            False, the discrete realisation (``dt = Ts``) of a sampled one.
+        name : str, optional
+            The system's name.
+        """
         from ._interop import controller_statespace
 
         return controller_statespace(self, continuous=continuous, name=name)
 
     def to_iosystem(self, *, name: str | None = None) -> Any:
         """The controller, limits included, as a python-control ``NonlinearIOSystem``: see
-        :func:`dobsym.controller_iosystem` (``name`` as there)."""
+        :func:`dobsym.controller_iosystem`.
+
+        Parameters
+        ----------
+        name : str, optional
+            The system's name.
+        """
         from ._interop import controller_iosystem
 
         return controller_iosystem(self, name=name)
 
     def initial_state(self, eta_hat0: ArrayLike | None = None, *, u_prev: ArrayLike | None = None,
                       y0: ArrayLike | None = None) -> np.ndarray:  # pragma: no cover - abstract
-        """Carried state ``eta`` such that ``step`` forms the estimate ``eta_hat0`` at k = 0."""
+        """Carried state ``eta`` such that ``step`` forms the estimate ``eta_hat0`` at k = 0.
+
+        Parameters
+        ----------
+        eta_hat0 : array_like (l,), optional
+            The ESO estimate [x_hat; w_hat_r] at k = 0 (model coordinates; default zero).
+        u_prev : array_like (m,), optional
+            The input applied before t = 0 (default zero).
+        y0 : array_like (p,), optional
+            The first sample (needed by the FOH realisation; default zero).
+
+        Returns
+        -------
+        ndarray (state_size,)
+        """
         raise NotImplementedError
 
     def describe(self) -> Description:  # pragma: no cover - abstract
@@ -270,16 +338,46 @@ class SampledController:
     def roundoff_bound(self, eta: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
                        eps: float) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
         """First-order bound on the round-off of ``step`` (unit roundoff ``eps``) along a
-        trace of carried states, samples and previous inputs: (bound on u, on eta_next)."""
+        trace of carried states, samples and previous inputs: (bound on u, on eta_next).
+
+        Parameters
+        ----------
+        eta : ndarray (N, state_size)
+            The carried state fed to the step at each sample of the trace.
+        y : ndarray (N, p)
+            The samples of the trace.
+        u_prev : ndarray (N, m)
+            The previous input fed to the step at each sample.
+        eps : float
+            The unit roundoff of the arithmetic (that of the C build plus the reference's).
+
+        Returns
+        -------
+        bound_u : ndarray (m,)
+        bound_eta : ndarray (state_size,)
+            Entrywise bounds over every sample of the trace.
+        """
         raise NotImplementedError
 
     def with_gain(self, K: ArrayLike) -> SampledController:  # pragma: no cover - abstract
-        """The same controller (observer, sampling, limits) with another feedback gain K."""
+        """The same controller (observer, sampling, limits) with another feedback gain K.
+
+        Parameters
+        ----------
+        K : array_like
+            The new feedback gain, of the shape the controller kind takes.
+        """
         raise NotImplementedError
 
     def sampled_parts(self, what: str) -> tuple[ca.Function, DiscreteObserver, float]:
         """``(step, discrete, Ts)``, or a ModelError naming ``what`` for a continuous-time
-        controller."""
+        controller.
+
+        Parameters
+        ----------
+        what : str
+            The name of the caller, for the error message.
+        """
         step, d, Ts = self.step, self.discrete, self.Ts
         if step is None or d is None or Ts is None:
             raise ModelError(f"{what} needs a sampled controller: build it with "
@@ -302,7 +400,13 @@ class SampledController:
     def check_finite(self, what: str) -> None:
         """Raise :class:`DesignError` naming ``what`` when the constants of ``step`` are not all
         finite (belt and braces: the designs refuse non-finite matrices already), read off the
-        exact linear maps of ``eta_next`` (from ``step``) and of the unclamped law."""
+        exact linear maps of ``eta_next`` (from ``step``) and of the unclamped law.
+
+        Parameters
+        ----------
+        what : str
+            The name of the caller, for the error message.
+        """
         step, _, _ = self.sampled_parts(what)
         law = self.law
         sizes = self.step_sizes()
@@ -445,7 +549,24 @@ class SampledController:
         return M
 
     def law_roundoff(self, z: np.ndarray, e_z: np.ndarray, eps: float) -> np.ndarray:
-        """Round-off bound of u = clamp(K z) given the bound ``e_z`` on z (entrywise, 1-D)."""
+        """Round-off bound of u = clamp(K z) given the bound ``e_z`` on z (entrywise, 1-D).
+
+        Parameters
+        ----------
+        z : ndarray (N, columns of K)
+            The vector the gain acts on at each sample of the trace (the ESO estimate, or the
+            prediction of a predictor controller).
+        e_z : ndarray (columns of K,)
+            Entrywise bound on the error of z, over the trace.
+        eps : float
+            The unit roundoff.
+
+        Returns
+        -------
+        ndarray (m,)
+            Bound on the error of u: the propagated ``e_z``, the rounding of K z and of the
+            limits (the clamp is 1-Lipschitz).
+        """
         aK = np.abs(self.K)
         du = aK @ e_z + gamma_k(self.K.shape[1] + 2, eps) * (np.abs(z) @ aK.T).max(axis=0)
         for lim in (self.u_min, self.u_max):

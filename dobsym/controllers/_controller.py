@@ -133,6 +133,23 @@ class Controller(SampledController):
         With a reference filter (``reference=`` a :class:`~dobsym.ReferenceFilter`) the
         filter state follows, at rest on the constant reference ``ref0`` (n_rho; zero by
         default).
+
+        Parameters
+        ----------
+        eta_hat0 : array_like (l,), optional
+            The ESO estimate [x_hat; w_hat_r] at k = 0 (default zero).
+        u_prev : array_like (m,), optional
+            The input applied before t = 0 (default zero).
+        y0 : array_like (p,), optional
+            The first sample (FOH realisation; default zero).
+        ref0 : array_like (n_rho,), optional
+            The constant reference the filter state rests on (default zero); refused
+            (ModelError) for a controller without a reference input.
+
+        Returns
+        -------
+        ndarray (state_size,)
+            The carried state; ``eta_hat0`` itself for a continuous-time controller.
         """
         l, m, p = self.eso.l, self.eso.m, self.eso.p
         e0 = np.zeros(l) if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l)
@@ -179,7 +196,14 @@ class Controller(SampledController):
         )
 
     def with_gain(self, K: ArrayLike) -> Controller:
-        """The same controller (observer, sampling, limits) with the feedback gain ``K``."""
+        """The same controller (observer, sampling, limits) with the feedback gain ``K``.
+
+        Parameters
+        ----------
+        K : array_like (m, l)
+            The new gain on the ESO estimate (as ``design`` of :func:`controller`). A bare K
+            carries no reference gains: the reference input is dropped.
+        """
         op = self.operating_point  # a bare K has no Kr: the reference input is dropped
         return controller(K, self.eso, self.gain(), Ts=self.Ts, method=self.method,
                           u_min=self.u_min, u_max=self.u_max, certify=False,
@@ -193,7 +217,27 @@ class Controller(SampledController):
         """First-order round-off bound of the step along a trace (see
         :func:`dobsym.roundoff_bound`): the ESO estimate, the law and the propagation; with a
         reference input (``ref``, the trace's reference arguments) the feedforward and the
-        filter; with rate limits the rounding of ``u_prev +- rate Ts``."""
+        filter; with rate limits the rounding of ``u_prev +- rate Ts``.
+
+        Parameters
+        ----------
+        eta : ndarray (N, state_size)
+            The carried state fed to the step at each sample of the trace.
+        y : ndarray (N, p)
+            The samples of the trace.
+        u_prev : ndarray (N, m)
+            The previous input fed to the step at each sample.
+        eps : float
+            The unit roundoff of the arithmetic.
+        ref : ndarray (N, reference_size), optional
+            The step's reference argument at each sample (required with a reference input).
+
+        Returns
+        -------
+        bound_u : ndarray (m,)
+        bound_eta : ndarray (state_size,)
+            Entrywise bounds over every sample of the trace.
+        """
         d = self.sampled_parts("roundoff_bound")[1]
         l = self.eso.l
         E, d1, eta_hat = eso_roundoff_bound(d, eta[:, :l], y, u_prev, eps, v_rounded=False)
@@ -276,6 +320,13 @@ def controller(
         A bad ``method``, or Ts / method that contradict the gain's or the design's.
     DesignError
         An unstable sampled loop (with ``certify``), non-finite designed matrices.
+
+    See Also
+    --------
+    dobc : The DOBC design whose gain K = [Kx, Kv Phi] the law uses.
+    ESO : The high-order ESO and its gain designs.
+    simulate : The controller in closed loop with a plant.
+    generate_c : The controller's step as deployable C.
     """
     check_instance("eso", eso, ESO)
     l, m, p = eso.l, eso.m, eso.p
@@ -442,6 +493,22 @@ class PredictorController(SampledController):
         oldest first) or, by default, ``u_prev`` (zero by default) held since t = -(d + 1) Ts.
         The first step must be given ``u_prev = u_{-1}`` (the last row). ``y0`` is the first
         sample (needed by the FOH realisation; zero by default).
+
+        Parameters
+        ----------
+        eta_hat0 : array_like (l,), optional
+            The ESO estimate [x_hat; w_hat_r] at k = 0 (default zero).
+        u_prev : array_like (m,), optional
+            The input held before t = 0 (default zero); not together with ``u_history``.
+        y0 : array_like (p,), optional
+            The first sample (FOH realisation; default zero).
+        u_history : array_like (d + 1, m), optional
+            The inputs u_{-1-d}, ..., u_{-1} before t = 0, oldest first.
+
+        Returns
+        -------
+        ndarray (state_size,)
+            The ESO part followed by the input buffer (l + d m).
         """
         l, m, p, d = self.eso.l, self.eso.m, self.eso.p, self.delay_samples
         e0 = np.zeros(l) if eta_hat0 is None else as_vector("eta_hat0", eta_hat0, size=l)
@@ -545,7 +612,13 @@ class PredictorController(SampledController):
         )
 
     def with_gain(self, K: ArrayLike) -> PredictorController:
-        """The same controller (ESO, DOBP, sampling, limits) with the feedback gain ``K``."""
+        """The same controller (ESO, DOBP, sampling, limits) with the feedback gain ``K``.
+
+        Parameters
+        ----------
+        K : array_like (m, n) or (m, l)
+            The new gain on the prediction, as for :func:`predictor_controller`.
+        """
         op = self.operating_point
         return predictor_controller(self.predictor, self.eso, self.gain(), K, Ts=self.Ts,
                                     method=self.method, u_min=self.u_min, u_max=self.u_max,
@@ -563,6 +636,23 @@ class PredictorController(SampledController):
         of u_prev; the input buffer only copies (rounded) inputs; the prediction
         x_pred = Psi eta_hat + sum_j G_j u_j is a sum of l + N m products, to which the
         propagated estimate error adds |Psi| |e_hat|, and u = clamp(K z) one more sum.
+
+        Parameters
+        ----------
+        eta : ndarray (N, state_size)
+            The carried state (ESO part and input buffer) fed to the step at each sample.
+        y : ndarray (N, p)
+            The samples of the trace.
+        u_prev : ndarray (N, m)
+            The previous input fed to the step at each sample.
+        eps : float
+            The unit roundoff of the arithmetic.
+
+        Returns
+        -------
+        bound_u : ndarray (m,)
+        bound_eta : ndarray (state_size,)
+            Entrywise bounds over every sample of the trace.
         """
         P, N, Ts = self.predictor, self.horizon_samples, self.Ts
         l, m, n, D = self.eso.l, self.eso.m, self.eso.n, self.delay_samples
@@ -652,6 +742,13 @@ def predictor_controller(
         wrong shape, a DOBP that does not match the ESO.
     OptionError
         A bad ``method``.
+
+    See Also
+    --------
+    dobp : The DOBP of Thm 5.2.1 the controller predicts with.
+    dobp_observer_gain : An ESO gain for the DOBP (Sec. 5.3).
+    controller : The ESO + DOBC controller without an input delay.
+    simulate : The controller in closed loop with a plant.
     """
     check_instance("predictor", predictor, DOBP)
     check_instance("eso", eso, ESO)

@@ -121,6 +121,12 @@ def controller_statespace(ctrl: SampledController, *, continuous: bool = False,
     >>> K = dobsym.controller_statespace(ctrl)
     >>> K.dt, K.input_labels, K.output_labels, K.state_labels
     (0.01, ['y[0]'], ['u[0]'], ['eta[0]', 'eta[1]', 'u_prev[0]'])
+
+    See Also
+    --------
+    controller_iosystem : The controller with its limits, as a nonlinear system.
+    to_statespace : The design model as a python-control StateSpace.
+    controller : The controller that is realised.
     """
     ct = python_control()
     ctrl = check_controller(ctrl, "controller_statespace", sampled=False)
@@ -195,6 +201,12 @@ def controller_iosystem(ctrl: SampledController, *, name: str | None = None) -> 
     (0.01, 3)
     >>> [float(sys.output(0.0, [x, 0.0, 0.0], [0.0])[0]) for x in (0.1, 2.0)]  # u_min = -1
     [-0.24142135623730..., -1.0]
+
+    See Also
+    --------
+    controller_statespace : The linear realisation, limits inactive.
+    plant_from_nlsys : A python-control system as a dobsym plant.
+    simulate : dobsym's own closed loop, which the interconnection reproduces.
     """
     ct = python_control()
     ctrl = check_controller(ctrl, "controller_iosystem", sampled=False)

@@ -1,5 +1,5 @@
 """What a controller needs at the boundary of a real loop: a reference input, rate limits and an
-operating point (issue 15, items 1-3).
+operating point.
 
 * **Reference input.** A tracking DOBC (``dobc(..., reference=True | Sr)``) carries the
   feedforward ``u = ... + sum_i Kr[i] rho^(i)`` (:mod:`dobsym._dobc_reference`). The step then

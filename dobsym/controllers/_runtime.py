@@ -1,5 +1,5 @@
-"""The controller as a stateful runtime object in absolute units, mirroring the generated C API
-(issue 15, item 3): ``ctrl.runtime()`` -> :class:`ControllerRuntime`.
+"""The controller as a stateful runtime object in absolute units, mirroring the generated C API:
+``ctrl.runtime()`` -> :class:`ControllerRuntime`.
 
 One step is ``u = runtime.step(y, ref)``: the carried state and the last applied input live in
 the object, as in the C struct ``<name>_state``; ``set_applied_input`` is
@@ -156,7 +156,17 @@ class ControllerRuntime:
         """Restart: at the operating point (``eta`` zero, u_prev = u_op, the reference at
         ``ref_op``; ``<name>_init(s, NULL, NULL)``), or ``at_rest=(y, u)``: at rest at the
         measured steady state y under u (absolute units), the reference held at ``ref`` or the
-        tracked output at rest (:meth:`dobsym.SampledController.rest_state`)."""
+        tracked output at rest (:meth:`dobsym.SampledController.rest_state`).
+
+        Parameters
+        ----------
+        at_rest : (array_like (p,), array_like (m,)), optional
+            The measured steady state ``(y, u)``, absolute units; default: restart at the
+            operating point.
+        ref : array_like (n_rho,), optional
+            With ``at_rest``: the reference held at rest (absolute units; default the tracked
+            output at rest). Refused (ModelError) without ``at_rest``.
+        """
         if at_rest is None:
             if ref is not None:
                 raise ModelError("ref is given with at_rest (the reference at rest)")
@@ -170,7 +180,14 @@ class ControllerRuntime:
 
     def set_applied_input(self, u: ArrayLike) -> None:
         """Tell the observer the input actually applied (absolute units) before the next step
-        (``<name>_set_applied_input``)."""
+        (``<name>_set_applied_input``).
+
+        Parameters
+        ----------
+        u : array_like (m,)
+            The input applied over the current period, absolute units (e.g. after a
+            saturation outside the controller).
+        """
         v = self._bufs[self._k]
         v[self._ns : self._ns + self._m] = as_vector("u", u, size=self._m)
 
@@ -181,7 +198,21 @@ class ControllerRuntime:
         last one) in, the absolute input u_k (a list of m floats, limits applied) out; the
         state advances. A scalar ``y`` or ``ref`` stands for one number. ModelError for a y
         or ref of the wrong size or not finite (the state is then unchanged, as the C step
-        keeps its state)."""
+        keeps its state).
+
+        Parameters
+        ----------
+        y : float or sequence of float (p,)
+            The measurement y_k, absolute units.
+        ref : float or sequence of float (reference_size,), optional
+            The step's reference argument, absolute units (None: the last one, initially
+            ``ref_op`` or the reference at rest).
+
+        Returns
+        -------
+        list of float (m,)
+            The input u_k, absolute units, rate and magnitude limits applied.
+        """
         if not hasattr(y, "__len__"):  # a scalar: one measured output
             y = (y,)
         if ref is not None and not hasattr(ref, "__len__"):  # one reference channel

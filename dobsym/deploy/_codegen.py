@@ -22,7 +22,7 @@ same behaviour (``<name>_set_applied_input`` refuses an input beyond ``<NAME>_IN
 from the step's instructions (:func:`_magnitude_bound`): with the stored state and the inputs
 within it, no intermediate of the update can overflow, and a value beyond it is never stored, so
 a fault cannot leave in the state a value that makes every later step fail: the next admissible
-sample resumes (issue 12).
+sample resumes.
 
 :mod:`dobsym.verify` builds the package and checks it against the Python step
 (:func:`dobsym.verify_c`). Every kind of sampled controller (:class:`dobsym.SampledController`)
@@ -52,7 +52,7 @@ from ..errors import ModelError
 
 __all__ = ["CPackage", "STRICT_CFLAGS", "generate_c"]
 
-#: The flags the generated package must pass (issue 8): warnings are errors.
+#: The flags the generated package must pass: warnings are errors.
 STRICT_CFLAGS = "-std=c99 -Wall -Wextra -pedantic -Werror -O2"
 
 Precision = Literal["double", "float"]
@@ -439,11 +439,17 @@ def generate_c(
     Returns
     -------
     CPackage
+
+    See Also
+    --------
+    controller : The sampled ESO + DOBC controller whose step is generated.
+    verify_c : Builds the package and checks it against the Python step.
+    run_c : Runs the compiled step on given samples.
     """
     ctrl = check_controller(controller, "generate_c")
     ctrl.sampled_parts("generate_c")
     step = ctrl.boundary_step()  # absolute units at the boundary when an operating point is set
-    ctrl.check_finite("generate_c")  # no package whose every step fails (issue 12)
+    ctrl.check_finite("generate_c")  # no package whose every step fails
     name = check_c_name(name)
     check_choice("precision", precision, ("double", "float"))
     if not step.is_a("SXFunction"):

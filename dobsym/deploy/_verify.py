@@ -150,12 +150,38 @@ def record_trace(
 
     The plant ``x' = A x + Bu u + Bw w`` is discretized exactly with u and w held over each
     period; with an input delay h = d Ts (5.1) the plant sees ``u(t) = u_{k-d}`` on
-    [t_k, t_{k+1}) (zero before t = 0); ``y_k = Cy x_k`` (plus white noise of standard
-    deviation ``noise``); the controller ``step`` closes the loop, fed the input it applied.
-    The default disturbance is a smooth step at 10 % of the horizon plus a sinusoid of three
-    periods per horizon in every channel. A controller with a reference input is given
-    ``reference`` (model coordinates: a function of t, or samples (steps, reference_size));
-    by default a unit step at 30 % of the horizon in every entry of rho.
+    [t_k, t_{k+1}) (zero before t = 0); ``y_k = Cy x_k`` (plus white noise); the controller
+    ``step`` closes the loop, fed the input it applied.
+
+    Parameters
+    ----------
+    controller : SampledController
+        The sampled controller whose ``step`` closes the loop.
+    steps : int
+        Number of samples N of the trace (>= 1, default 1000; horizon N Ts).
+    disturbance : callable, optional
+        ``disturbance(t) -> w`` (q,); default a smooth step at 10 % of the horizon plus a
+        sinusoid of three periods per horizon in every channel.
+    x0 : array_like (n,), optional
+        Initial plant state (default zero).
+    noise : float
+        Standard deviation of the white noise on every entry of y_k (default 0: none).
+    seed : int
+        Seed of the noise generator (``numpy.random.default_rng``; default 0).
+    reference : callable or array_like (steps, reference_size), optional
+        The reference argument of a controller with a reference input (model coordinates;
+        ``reference(t)`` or samples); default a unit step at 30 % of the horizon in every
+        entry of rho. Refused (ModelError) for a controller without a reference input.
+
+    Returns
+    -------
+    ClosedLoopTrace
+
+    See Also
+    --------
+    verify_c : Replays such a trace through the compiled C.
+    roundoff_bound : The a priori round-off bound along a trace.
+    simulate : The closed loop on a nonlinear or continuous-time plant.
     """
     ctrl = check_controller(controller, "record_trace")
     N = check_int("steps", steps)
@@ -249,10 +275,28 @@ def roundoff_bound(
     summation order, so it bounds the difference between any two double evaluations of the
     step (the C, CasADi's virtual machine, the runtime's ``numpy.dot``).
 
+    Parameters
+    ----------
+    controller : SampledController
+        The sampled controller whose step is bounded.
+    trace : ClosedLoopTrace
+        The run along which the bound holds (:func:`record_trace` of the same controller):
+        its carried states, samples, previous inputs and reference arguments.
+    precision : {"double", "float"}
+        The floating-point type of the C build (unit roundoff 2^-53 or 2^-24).
+
     Returns
     -------
     bound_u : ndarray (m,)
+        Bound on |C - Python| for each entry of u, over every sample of the trace.
     bound_eta : ndarray (state_size,)
+        Bound on |C - Python| for each entry of the carried state after a step.
+
+    See Also
+    --------
+    verify_c : Compares the compiled C with the Python step against this bound.
+    record_trace : The trace the bound is computed along.
+    generate_c : The C package whose arithmetic is bounded.
     """
     check_choice("precision", precision, ("double", "float"))
     ctrl = check_controller(controller, "roundoff_bound")
@@ -346,14 +390,39 @@ def run_c(
 ) -> CRun:
     """Run the compiled C step on the samples ``y`` (N, p) through the C harness.
 
-    With ``u_applied`` (N, m), ``<name>_set_applied_input`` is called with row k before step k
-    (replay of a recorded trace; a row it refuses, e.g. NaN, leaves the step's own output in
-    place, and its return code is ``CRun.rc_applied``); without it the step feeds back its own
-    output. ``eta0`` and ``u_prev0`` set the initial state (zeros by default). Non-finite or
-    out-of-range entries of ``y`` are passed through (they exercise the error path).
-    ``wrapper`` prefixes the command (e.g. ``("valgrind", "--error-exitcode=99")``). The
-    harness is (re)built with ``cflags``. A package with a reference input (``package.nr``)
-    needs ``ref`` (N, nr), passed to the step with each sample.
+    Parameters
+    ----------
+    package : CPackage
+        The package of :func:`generate_c` (the harness is written and built in its
+        ``out_dir``).
+    y : array_like (N, p)
+        The samples, in the units of the C boundary (absolute with an operating point).
+        Non-finite or out-of-range entries are passed through (they exercise the error path).
+    u_applied : array_like (N, m), optional
+        Replay of a recorded trace: ``<name>_set_applied_input`` is called with row k before
+        step k (a row it refuses, e.g. NaN, leaves the step's own output in place; its
+        return code is ``CRun.rc_applied``). Default: the step feeds back its own output.
+    eta0, u_prev0 : array_like (state_size,), array_like (m,), optional
+        The initial carried state and previous input (zeros by default).
+    cflags : str
+        Flags the harness is (re)built with (default :data:`STRICT_CFLAGS`).
+    cc, make : str
+        The C compiler and the make program (default ``"gcc"``, ``"make"``).
+    wrapper : tuple of str
+        A command prefix, e.g. ``("valgrind", "--error-exitcode=99")`` (default none).
+    ref : array_like (N, nr), optional
+        The reference argument of each step: required when the package has a reference
+        input (``package.nr``), refused otherwise.
+
+    Returns
+    -------
+    CRun
+
+    See Also
+    --------
+    generate_c : Writes the package that is run.
+    verify_c : Builds, runs and checks the package against the Python step.
+    record_trace : A closed-loop trace to replay.
     """
     Y = np.atleast_2d(np.asarray(y, dtype=float))
     if Y.shape[1] != package.ny:
@@ -440,6 +509,31 @@ def verify_c(
     widened to the peak magnitude of the trace's y and applied inputs when they exceed it (a
     diverging loop: its arithmetic is still checked), never beyond ``STATE_MAX``.
 
+    Parameters
+    ----------
+    controller : SampledController
+        The sampled controller to generate and verify.
+    out_dir : path
+        Folder the package is generated into and built in (created if needed).
+    steps : int
+        Samples of the trace recorded when ``trace`` is not given (default 1000).
+    name : str
+        C identifier of the package (as for :func:`generate_c`; default
+        ``"dobsym_controller"``).
+    precision : {"double", "float"}
+        The C floating-point type of the build (default ``"double"``).
+    trace : ClosedLoopTrace, optional
+        The closed-loop run to replay (default ``record_trace(controller, steps)``); it must be
+        finite.
+    cflags : str
+        Compiler flags (``make CFLAGS=...``; default :data:`STRICT_CFLAGS`).
+    cc, make : str
+        The C compiler (CBuildError when not on PATH) and the make program (default
+        ``"gcc"``, ``"make"``).
+    input_max : float, optional
+        ``<NAME>_INPUT_MAX`` of the package (as for :func:`generate_c`); default: widened to
+        the trace's peak as described above.
+
     Returns
     -------
     CVerification
@@ -449,6 +543,13 @@ def verify_c(
         or a float build alike. The bound is computed for this trace, so the verdict does not
         depend on the machine's BLAS kernel; ``tolerance_rel`` reports it relative to each
         signal's peak.
+
+    See Also
+    --------
+    generate_c : The package that is verified.
+    record_trace : The default closed-loop trace.
+    roundoff_bound : The bound each difference is compared with.
+    run_c : Runs the compiled step on given samples.
     """
     ctrl = check_controller(controller, "verify_c")
     tr = trace if trace is not None else record_trace(ctrl, steps)

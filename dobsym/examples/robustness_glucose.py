@@ -1,4 +1,4 @@
-"""Glucose robustness study (issue 14, item 5): a virtual population with CGM noise.
+"""Glucose robustness study (Sec. 3.6): a virtual population with CGM noise.
 
 The day of Sec. 3.6 (model (3.26), the meals :data:`~dobsym.examples.GLUCOSE_MEALS` of 50, 90
 and 70 g at 8, 14 and 22 h, glucose sampled every 5 min, insulin u_I >= 0) run by

@@ -1,4 +1,4 @@
-"""MAGLEV robustness study (issue 14, item 5): Table 3.1 uncertainty and sensor noise.
+"""MAGLEV robustness study (Sec. 3.5): Table 3.1 uncertainty and sensor noise.
 
 The nonlinear plant (3.22) at 1 kHz on the rail slope and sine of Figs. 3.3-3.4
 (:mod:`~dobsym.examples.maglev_study`), the rejection DOBC (3.24) and the DOBC (3.25) with

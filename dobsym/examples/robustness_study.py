@@ -1,4 +1,4 @@
-"""Robustness studies (issue 14, item 5): ``dobsym reproduce robustness``.
+"""Robustness studies (Secs. 3.5-3.6): ``dobsym reproduce robustness``.
 
 Three studies on :func:`dobsym.campaign`, written as figures (PNG) and tables (Markdown and
 JSON) into one output folder by :func:`reproduce`:

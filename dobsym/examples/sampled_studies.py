@@ -1,4 +1,4 @@
-"""Sampled-data studies of the thesis cases (issue 13): designs made for the sample rate.
+"""Sampled-data studies of the thesis cases (Secs. 3.5, 3.6, 5.4): designs made for the sample rate.
 
 Three studies, each returning a :class:`StudyTable` (rows of dicts and a Markdown table):
 
@@ -176,7 +176,7 @@ def sample_rate_sweep(Ts_values: Sequence[float] = MAGLEV_SWEEP_TS,
                       designs: Sequence[str] = ("continuous", "sampled"), *,
                       case: CaseStudy | None = None, integrator: str = "cvodes",
                       substeps: int = 10) -> StudyTable:
-    """MAGLEV sample-rate sweep (Sec. 3.5, issue 13): every scenario x Ts x design.
+    """MAGLEV sample-rate sweep (Sec. 3.5): every scenario x Ts x design.
 
     Rows: ``scenario``, ``Ts_ms``, ``design``, ``radius`` (spectral radius of the sampled
     loop), ``growth`` (radius^N over the run), ``levitation`` (the gap stayed in

@@ -1,4 +1,4 @@
-"""The DC motor position servo (issue 15, item 5): ``dobsym reproduce servo``.
+"""The DC motor position servo: ``dobsym reproduce servo``.
 
 The plant is the DC motor of the shipped model file ``dc_motor.toml`` (``dobsym.model_files``;
 not in the thesis: J = 0.01 kg m^2, b = 0.1 N m s, K = 0.01 N m/A, R = 1 Ohm, L = 0.5 H;

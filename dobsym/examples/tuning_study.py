@@ -1,8 +1,8 @@
-"""Differentiable tuning of the MAGLEV design (issue 16): ``dobsym reproduce tuning``.
+"""Differentiable tuning of the MAGLEV design (Sec. 3.5): ``dobsym reproduce tuning``.
 
 The MAGLEV of Sec. 3.5 at 1 kHz on the rail slope, with sensor noise and Table 3.1 spread
-(the assumptions of the robustness study, issue 14: white noise of (10 mA, 1 mm/s, 10 um) per
-sample, normal spreads truncated at 3 sd with the coefficients of variation of
+(the assumptions of :mod:`~dobsym.examples.robustness_maglev`: white noise of (10 mA, 1 mm/s,
+10 um) per sample, normal spreads truncated at 3 sd with the coefficients of variation of
 :data:`MAGLEV_CV`). The design space: the sampled-data DOBC (gamma = 0.1, R = 1, r = 2) with the
 thesis' decoupled ESO (Sec. 3.5.3, ZOH-sampled), tuned in log gamma, the four row blocks of L
 and the three K_w scalings (:func:`dobsym.design_space`). :func:`dobsym.tune` minimizes the mean
@@ -104,7 +104,7 @@ def compare(size: Mapping[str, Any] = REDUCED, *, workers: int | None = 1) -> di
 
 
 def glucose_scenarios(n: int, seed: int) -> list[dict[str, Any]]:
-    """``n`` virtual patients of the robustness study (issue 14,
+    """``n`` virtual patients of the robustness study (Sec. 3.6,
     :func:`~dobsym.examples.robustness_glucose.virtual_population` with ``seed``), each at its
     own steady state with its basal insulin and pump limit, with the study's AR(1) CGM noise
     (seeds ``seed + i``)."""

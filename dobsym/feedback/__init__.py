@@ -15,6 +15,7 @@ from ._dobc import (
 )
 from ._dobc_reference import check_reference, continuous_reference_gains, sampled_reference_gains
 from ._dobc_sampled import SampledGains, discretized_problem, sampled_gains
+from ._persist import decode_dobc, encode_dobc
 from ._preview import (
     Disturbance,
     PreviewControl,
@@ -41,9 +42,11 @@ __all__ = [
     "check_reference",
     "check_stabilizable",
     "continuous_reference_gains",
+    "decode_dobc",
     "default_horizon",
     "discretized_problem",
     "dobc",
+    "encode_dobc",
     "preview_control",
     "preview_control_trajectory",
     "preview_law",

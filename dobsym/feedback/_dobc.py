@@ -14,8 +14,10 @@ with Phi = [(-Acl^T)^{-1} S Bw, ..., (-Acl^T)^{-(r+1)} S Bw]  (3.12).
 from __future__ import annotations
 
 import functools
+import os
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -242,6 +244,19 @@ class DOBC:
         whose row i is the i-th derivative; ``rho_r`` likewise the reference and its
         derivatives (designs with ``reference=`` only; zero when omitted). Returns an (m,)
         array.
+
+        Parameters
+        ----------
+        x_hat : array_like (n,)
+            The state estimate.
+        w_hat_r : array_like ((r+1) q,) or (r+1, q)
+            The estimates of the disturbance and its first r derivatives.
+        rho_r : array_like ((r+1) n_rho,) or (r+1, n_rho), optional
+            The reference and its first r derivatives (tracking designs only).
+
+        Returns
+        -------
+        ndarray (m,)
         """
         x, w = as_estimates(x_hat, w_hat_r, n=self.model.n, q=self.model.q, r=self.r,
                             error=ModelError)
@@ -305,10 +320,45 @@ class DOBC:
             total += h / 3.0 * float(simpson @ norms)
         return total
 
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+        """Write the design (its model, weights and computed gains) to ``path`` as a dobsym
+        design file (versioned JSON with a digest); :func:`dobsym.load` reads it back, equal
+        bit for bit, after checking that the gains are a design of the stored model.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A new file (an existing one is replaced only with ``overwrite``, and only when
+            dobsym wrote it).
+        overwrite : bool
+            Replace an existing dobsym design file.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
+        from .._persist import write_document
+        from ._persist import encode_dobc
+
+        return write_document(path, "dobc", encode_dobc(self), overwrite=overwrite)
+
     def truncation_bound(self, eps: float) -> float:
         """Bound (3.16) on ||O_r(t)|| when ||w^{(r+1)}|| <= eps:
 
         ``mu * ||Kv (-Acl^T)^{-(r+1)}||_2 * eps``.
+
+        Parameters
+        ----------
+        eps : float
+            The bound eps_{r+1} >= 0 on ||w^{(r+1)}(t)|| of Asm. 3.2 (units of w per time
+            unit^(r+1)).
+
+        Returns
+        -------
+        float
+            The bound on ||O_r(t)||, in units of u. Continuous-time designs only
+            (DesignError for a sampled-data design).
         """
         self._continuous_only("truncation_bound")
         eps_f = check_positive("eps", eps, allow_zero=True)
@@ -395,6 +445,13 @@ def dobc(
     >>> track = dobsym.dobc(G, gamma=1.0, r=1, reference=True)
     >>> print(track.Kr[0].round(6).tolist())  # = -Kx[0]: a constant rho is a shifted origin
     [[1.0]]
+
+    See Also
+    --------
+    controller : The ESO-based controller (3.17) that applies the law.
+    ESO : The high-order ESO whose estimates the law feeds forward.
+    preview_control : The preview-optimal control (3.9) the DOBC approximates.
+    rejection_gain : The classical rejection baseline (3.24).
     """
     from ._dobc_reference import check_reference
 
@@ -600,9 +657,28 @@ def rejection_gain(model: DisturbedModel, Kx: ArrayLike, Theta: ArrayLike) -> np
     disturbances in the steady state of Theta x. Theta must have m rows (one per input) so that
     ``Theta (A + Bu Kx)^{-1} Bu`` is square.
 
+    Parameters
+    ----------
+    model : DisturbedModel
+        The disturbed model (2.8).
+    Kx : array_like (m, n)
+        A stabilizing state-feedback gain (A + Bu Kx Hurwitz), e.g. ``dobc(...).Kx``.
+    Theta : array_like (m, n)
+        The output combination Theta x whose steady state rejects constant disturbances.
+
     Returns
     -------
     ndarray (m, q)
+
+    Raises
+    ------
+    DesignError
+        A + Bu Kx not Hurwitz, or Theta (A + Bu Kx)^{-1} Bu singular.
+
+    See Also
+    --------
+    dobc : The optimal-approximating DOBC of Thm 3.3.1, which the baseline is compared with.
+    closed_loop : The closed loop of (A, Bu, Kx, Kw0) with an ESO.
     """
     check_instance("model", model, DisturbedModel)
     n, m = model.n, model.m

@@ -1,4 +1,4 @@
-"""Reference tracking in the optimal DOBC: the gains K_r,i of a known reference (issue 15).
+"""Reference tracking in the optimal DOBC: the gains K_r,i of a known reference (Sec. 2.3).
 
 With the tracked output ``z = Cz x - Sr rho`` in the cost (2.9), for a reference ``rho(t)``
 known to the controller (the preview setting of Sec. 2.4: a known exogenous signal), the

@@ -359,6 +359,13 @@ def preview_control(
     >>> p = dobsym.preview_control(d, [0.0], lambda t: [1.0])
     >>> bool(np.isclose(p.u[0], -(1 + np.sqrt(2)) / np.sqrt(2)))  # Kv S Bw / (-Acl) w
     True
+
+    See Also
+    --------
+    preview_control_trajectory : The law (3.9) applied in closed loop over a window.
+    preview_law : The law (3.9) as a callable ``(t, x) -> u``.
+    dobc : The DOBC of Thm 3.3.1, which approximates (3.9) from estimates of w.
+    solve_preview_ocp : The preview OCP (3.1) by direct transcription.
     """
     design = _check_design(design)
     n = design.model.n
@@ -503,6 +510,12 @@ def preview_control_trajectory(
     Returns
     -------
     PreviewTrajectory
+
+    See Also
+    --------
+    preview_control : The law (3.9) at one instant.
+    preview_law : The law (3.9) as a callable for any simulator.
+    closed_loop_cost : The cost (2.9) of a law in closed loop.
     """
     design = _check_design(design)
     model = design.model
@@ -563,7 +576,18 @@ class PreviewLaw:
     _kernel: _Kernel
 
     def v_at(self, t: float) -> np.ndarray:
-        """The integral of (3.9) at time t (inside the window)."""
+        """The integral of (3.9) at time t (inside the window).
+
+        Parameters
+        ----------
+        t : float
+            The instant, inside the window ``[self.t[0], self.t[-1]]`` (ModelError outside).
+
+        Returns
+        -------
+        ndarray (n,)
+            v(t), so that u = Kx x + Kv v(t).
+        """
         tg = self.t
         t = float(t)
         if t < tg[0] - 1e-12 * max(1.0, abs(tg[0])) or t > tg[-1] + 1e-12 * max(1.0,
@@ -604,6 +628,16 @@ def preview_law(
         Number of grid intervals storing v (the law is exact between them).
     horizon : float, optional
         Horizon of (3.9) beyond the window.
+
+    Returns
+    -------
+    PreviewLaw
+
+    See Also
+    --------
+    preview_control : The law (3.9) at one instant and state.
+    preview_control_trajectory : The law (3.9) applied in closed loop over a window.
+    closed_loop_cost : The cost (2.9) of the law in closed loop.
     """
     design = _check_design(design)
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:

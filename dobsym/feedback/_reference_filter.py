@@ -77,6 +77,18 @@ class ReferenceFilter:
         """Filter the samples rho_0, rho_1, ... ((K,) or (K, channels), time-major): row k of
         the (K, (order+1) channels) result is the estimate at t_k (from rho_0..rho_k). The
         estimate at t_0 is ``xi0``, by default [rho_0; 0; ...; 0] (at rest on the first sample).
+
+        Parameters
+        ----------
+        samples : array_like (K,) or (K, channels)
+            The reference samples rho_0, ..., rho_{K-1}, one row per sample (a 1-D array for
+            one channel).
+        xi0 : array_like ((order+1) channels,), optional
+            The estimate [rho; rho'; ...] at t_0, derivative-major.
+
+        Returns
+        -------
+        ndarray (K, (order+1) channels)
         """
         c, l = self.channels, self.A.shape[0]
         rho = as_array("samples", samples, what="array")
@@ -135,6 +147,12 @@ def reference_filter(order: int, bandwidth: float, Ts: float, *,
     >>> est = f.run(0.7 * np.arange(300) * 1e-2)
     >>> print(round(est[-1, 1], 9), round(f.lag, 9))
     0.7 0.1
+
+    See Also
+    --------
+    dobc : A tracking design (``reference=``) whose ``Kr`` the estimates feed.
+    controller : Takes the filter as its ``reference=`` input.
+    ReferenceFilter : The filter and its ``run`` method.
     """
     k = check_int("order", order)
     wb = check_positive("bandwidth", bandwidth)

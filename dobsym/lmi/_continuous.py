@@ -62,20 +62,46 @@ class LMIRegion:
 
     @staticmethod
     def from_matrices(N: ArrayLike, M: ArrayLike) -> LMIRegion:
-        """A general region from its characteristic matrices (N symmetric, M square)."""
+        """A general region from its characteristic matrices (N symmetric, M square).
+
+        Parameters
+        ----------
+        N : array_like (d, d)
+            The symmetric constant part of the characteristic function (Lemma 3.4.1).
+        M : array_like (d, d)
+            The coefficient of z.
+        """
         return _General(N, M)
 
     def characteristic(self, z: complex) -> np.ndarray:
-        """The Hermitian matrix ``N + z M + conj(z) M^T``."""
+        """The Hermitian matrix ``N + z M + conj(z) M^T``.
+
+        Parameters
+        ----------
+        z : complex
+            A point of the complex plane.
+        """
         z = complex(z)
         return self.N + z * self.M + np.conj(z) * self.M.T
 
     def margin(self, z: complex) -> float:
-        """``-lambda_max(N + z M + conj(z) M^T)``: positive inside, negative outside."""
+        """``-lambda_max(N + z M + conj(z) M^T)``: positive inside, negative outside.
+
+        Parameters
+        ----------
+        z : complex
+            A point of the complex plane.
+        """
         return float(-np.max(np.linalg.eigvalsh(self.characteristic(z))))
 
     def contains(self, z: ArrayLike) -> bool | np.ndarray:
-        """Membership of a point (bool) or of each entry of an array (bool array)."""
+        """Membership of a point (bool) or of each entry of an array (bool array).
+
+        Parameters
+        ----------
+        z : complex or array_like of complex
+            A point, or points (the result has their shape).
+        """
         if np.ndim(z) == 0:
             return self.margin(complex(cast(complex, z))) > 0  # a number or a 0-d array
         arr = np.asarray(z, dtype=complex)
@@ -336,7 +362,13 @@ class ObserverLMI(ObserverGain):
 
     def bound(self, eps: float) -> float:
         """Ultimate bound (3.21) on ``||K e_eta||`` for ``||w^{(r+1)}|| <= eps``:
-        ``eps sqrt(1 / (2 alpha delta))``."""
+        ``eps sqrt(1 / (2 alpha delta))``.
+
+        Parameters
+        ----------
+        eps : float
+            The bound eps_{r+1} >= 0 of Asm. 3.2 on ||w^{(r+1)}(t)||.
+        """
         e = check_positive("eps", eps, allow_zero=True)
         return e * math.sqrt(1.0 / (2.0 * self.alpha * self.delta))
 
@@ -603,6 +635,13 @@ def lmi_observer_gain(
     >>> res = dobsym.lmi_observer_gain(eso, np.eye(eso.l), Disk(0, 40), delta=5.0)  # K = I
     >>> bool(all(z in Disk(0, 40) for z in res.eigenvalues))
     True
+
+    See Also
+    --------
+    ESO : The high-order ESO and its other gain designs (placement, Kalman).
+    Disk : A disk region; also HalfPlane, Sector and their intersection.
+    dobp_observer_gain : The same design for the DOBP (Sec. 5.3).
+    controller : Combines the gain with a DOBC law.
     """
     if Ts is not None:  # the discrete-time Lemma 3.4.1 (z-plane region)
         from ._discrete import lmi_observer_gain_sampled

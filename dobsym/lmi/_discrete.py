@@ -1,4 +1,4 @@
-"""Lemma 3.4.1 in discrete time: the LMI design of a sampled ESO gain (issue 13).
+"""Lemma 3.4.1 in discrete time: the LMI design of a sampled ESO gain.
 
 The error of the discrete ESO (:mod:`dobsym._discrete_eso`) obeys ``e_{k+1} = F e_k + Ts G
 omega_k`` with ``F = Phi_a - L C`` (predictor form) or ``F = Phi_a - L (C Phi_a)`` (current form:

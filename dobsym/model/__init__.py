@@ -6,6 +6,7 @@ python-control interop of both.
 
 from ._interop import from_statespace, plant_from_nlsys, python_control, to_statespace
 from ._lti import DisturbedModel, Linearization, linearize
+from ._persist import decode_model, encode_model
 
 # the internal API: what the other sub-packages use (dobsym re-exports the names above)
 from ._plant import NonlinearPlant, as_plant, symbolic_map
@@ -15,6 +16,8 @@ __all__ = [
     "Linearization",
     "NonlinearPlant",
     "as_plant",
+    "decode_model",
+    "encode_model",
     "from_statespace",
     "linearize",
     "plant_from_nlsys",

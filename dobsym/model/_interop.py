@@ -146,6 +146,12 @@ def from_statespace(
     ...                            measured_outputs="angle", performance_outputs=["angle"])
     >>> G.Bu.ravel(), G.Bw.ravel(), G.Cy
     (array([0., 1.]), array([0., 1.]), array([[1., 0.]]))
+
+    See Also
+    --------
+    to_statespace : The inverse: a disturbed model as a StateSpace.
+    DisturbedModel : The model (2.7)/(2.8) that is built.
+    plant_from_nlsys : A python-control NonlinearIOSystem as a dobsym plant.
     """
     ct = python_control()
     if not isinstance(sys, ct.StateSpace):
@@ -230,6 +236,11 @@ def to_statespace(
     >>> sys = dobsym.to_statespace(G)
     >>> sys.input_labels, sys.output_labels
     (['u[0]', 'd[0]'], ['y[0]', 'z[0]', 'z[1]'])
+
+    See Also
+    --------
+    from_statespace : The inverse: a StateSpace as a disturbed model.
+    controller_statespace : The controller's linear realisation as a StateSpace.
     """
     ct = python_control()
     if not isinstance(model, DisturbedModel):
@@ -391,6 +402,13 @@ def plant_from_nlsys(
     (2, 1, ('angle', 'rate'))
     >>> print(plant.rhs)
     nlsys_rhs:(x[2],u)->(xdot[2]) SXFunction
+
+    See Also
+    --------
+    NonlinearPlant : The plant that is built.
+    from_statespace : A python-control StateSpace as a disturbed model.
+    controller_iosystem : The other direction: a dobsym controller as a python-control system.
+    simulate : Closed loops on the plant.
     """
     ct = python_control()
     if not isinstance(sys, ct.NonlinearIOSystem) or isinstance(sys, ct.StateSpace):

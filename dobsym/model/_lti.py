@@ -139,21 +139,42 @@ class DisturbedModel:
     def from_statespace(cls, sys: Any, **kw: Any) -> DisturbedModel:
         """The model (2.7)/(2.8) of a continuous python-control ``StateSpace``.
 
-        Same as :func:`dobsym.from_statespace` (``control_inputs``, ``disturbance_inputs``,
-        ``measured_outputs``, ``performance_outputs``, ``delay``); needs ``dobsym[control]``.
+        Same as :func:`dobsym.from_statespace`; needs ``dobsym[control]``.
+
+        Parameters
+        ----------
+        sys : control.StateSpace
+            A continuous-time system.
+        **kw
+            The keywords of :func:`dobsym.from_statespace`: ``control_inputs``,
+            ``disturbance_inputs``, ``measured_outputs``, ``performance_outputs``, ``delay``.
         """
         from ._interop import from_statespace
 
         return from_statespace(sys, **kw)
 
     def to_statespace(self, **kw: Any) -> Any:
-        """This model as a python-control ``StateSpace`` (:func:`dobsym.to_statespace`)."""
+        """This model as a python-control ``StateSpace`` (:func:`dobsym.to_statespace`).
+
+        Parameters
+        ----------
+        **kw
+            The keywords of :func:`dobsym.to_statespace`: ``inputs``, ``outputs``,
+            ``states``, ``name``.
+        """
         from ._interop import to_statespace
 
         return to_statespace(self, **kw)
 
     def replace(self, **changes: Any) -> DisturbedModel:
-        """Return a copy with some matrices (or the delay) replaced, validated anew."""
+        """Return a copy with some matrices (or the delay) replaced, validated anew.
+
+        Parameters
+        ----------
+        **changes
+            New values by field name: ``A``, ``Bu``, ``Bw``, ``Cy``, ``Cz``, ``delay``
+            (ArgumentTypeError for any other name).
+        """
         fields = {k: getattr(self, k) for k in ("A", "Bu", "Bw", "Cy", "Cz", "delay")}
         unknown = set(changes) - set(fields)
         if unknown:
@@ -290,6 +311,12 @@ def linearize(
     ------
     ModelError
         Bad shapes, or ``||f(x0, u0, w0)||_inf > tol`` without ``allow_non_equilibrium``.
+
+    See Also
+    --------
+    DisturbedModel : The LTI disturbed model the linearization returns.
+    NonlinearPlant : The nonlinear plant to simulate against the linear design.
+    from_statespace : A disturbed model from a python-control StateSpace.
     """
     x0v = as_vector("x0", x0)
     u0v = as_vector("u0", u0)

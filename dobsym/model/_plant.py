@@ -112,6 +112,13 @@ class NonlinearPlant:
         the "design model" of a verification, e.g. ``simulate(NonlinearPlant.from_model(
         model), ctrl, exogenous=w)`` when no nonlinear plant is given.
 
+        Parameters
+        ----------
+        model : DisturbedModel
+            The model whose matrices (and input delay) define the plant.
+        name : str
+            The name of the right-hand side ``casadi.Function`` (default ``"design_model"``).
+
         Examples
         --------
         >>> import dobsym
@@ -134,9 +141,17 @@ class NonlinearPlant:
     def from_nlsys(cls, sys: Any, **kw: Any) -> NonlinearPlant:
         """A continuous python-control ``NonlinearIOSystem`` as a plant.
 
-        Same as :func:`dobsym.plant_from_nlsys` (``x_op``, ``u_op``, ``control_inputs``,
-        ``exogenous_inputs``, ``measured_outputs``, ``performance_outputs``, ``delay``): the
-        update function is traced once on CasADi symbols; needs ``dobsym[control]``.
+        Same as :func:`dobsym.plant_from_nlsys`: the update function is traced once on
+        CasADi symbols; needs ``dobsym[control]``.
+
+        Parameters
+        ----------
+        sys : control.NonlinearIOSystem
+            A continuous-time system.
+        **kw
+            The keywords of :func:`dobsym.plant_from_nlsys`: ``x_op``, ``u_op``,
+            ``control_inputs``, ``exogenous_inputs``, ``measured_outputs``,
+            ``performance_outputs``, ``delay``.
         """
         from ._interop import plant_from_nlsys
 
@@ -232,7 +247,18 @@ class NonlinearPlant:
 
     def param_vector(self, overrides: Mapping[str, float] | None) -> np.ndarray:
         """p with ``overrides`` (name -> value) replacing nominal values; unknown names are
-        refused naming them."""
+        refused naming them.
+
+        Parameters
+        ----------
+        overrides : mapping of str to float, or None
+            Parameter values by name (finite); None: the nominal vector.
+
+        Returns
+        -------
+        ndarray (number of parameters,)
+            In the order of ``params``.
+        """
         p = self.param_values
         if overrides is None:
             return p
@@ -250,7 +276,15 @@ class NonlinearPlant:
         return p
 
     def with_(self, **changes: Any) -> NonlinearPlant:
-        """A plain :class:`NonlinearPlant` with some fields replaced (validated anew)."""
+        """A plain :class:`NonlinearPlant` with some fields replaced (validated anew).
+
+        Parameters
+        ----------
+        **changes
+            New values by field name: ``rhs``, ``x_op``, ``u_op``, ``measure``, ``output``,
+            ``delay``, ``state_names``, ``params`` (ArgumentTypeError for any other name; a
+            value of None keeps the field as it is).
+        """
         fields = {k: getattr(self, k) for k in ("rhs", "x_op", "u_op", "measure", "output",
                                                  "delay", "state_names", "params")}
         if not self._parametric():

@@ -1,4 +1,4 @@
-"""Discrete-time ESO design on the exactly discretized augmented model (issue 13).
+"""Discrete-time ESO design on the exactly discretized augmented model (3.18).
 
 The augmented model (3.18) with u held over each period (ZOH) is, exactly,
 

@@ -231,6 +231,13 @@ class ESO:
             channels in order of decreasing modulus, each real pole or conjugate pair to the
             channel with the most room left (ties: the smallest sum of moduli so far), so the
             channels get similar pole sets.
+        Ts : float, optional
+            Sample time of the discrete-time ESO described above (``structure="full"`` only);
+            None (default): the continuous-time gain.
+        domain : {"s", "z"}
+            With ``Ts``: s-plane poles mapped by exp(lambda Ts) (default) or z-plane poles.
+        form : {"current", "predictor"}
+            With ``Ts``: the discrete ESO's form (default ``"current"``).
 
         The structure matters: with the same 12 poles near -20, the generic MIMO placement on
         MAGLEV gives a strongly cross-coupled L under which the nonlinear MAGLEV of Sec. 3.5
@@ -306,14 +313,33 @@ class ESO:
                form: Literal["predictor", "current"] = "current") -> ObserverGain:
         """The steady-state Kalman ESO: the gain that trades estimation speed against noise.
 
-        The augmented model (3.18) driven by white noise w^{(r+1)} of intensity ``Q_w``
-        (q x q) at the end of the disturbance chain (and, optionally, ``Q_x`` (n x n) on the
-        states), measured with noise ``R_v`` (p x p; the intensity in continuous time, the
-        covariance of the samples in discrete time). Continuous (``Ts=None``): the filter ARE
+        The augmented model (3.18) driven by white noise w^{(r+1)} of intensity ``Q_w`` at the
+        end of the disturbance chain (and ``Q_x`` on the states), measured with noise ``R_v``.
+        Continuous (``Ts=None``): the filter ARE
         ``A P + P A' - P C' R_v^{-1} C P + G Q G' = 0``, ``L = P C' R_v^{-1}``. Sampled: the
         noise intensity discretized exactly (Van Loan) and the DARE on the exactly discretized
         model, ``Lc = P C' (C P C' + R_v)^{-1}`` (``form="current"``) or ``Lp = Phi_a Lc``
         (``"predictor"``). A larger Q_w / R_v gives a faster, noisier observer.
+
+        Parameters
+        ----------
+        Q_w : array_like (q, q)
+            Intensity of the white noise w^{(r+1)} that drives the end of each disturbance
+            chain (symmetric positive semidefinite).
+        R_v : array_like (p, p)
+            Measurement noise: its intensity in continuous time, the covariance of the samples
+            with ``Ts`` (symmetric positive definite).
+        Ts : float, optional
+            Sample time of a discrete-time Kalman ESO; None (default): continuous time.
+        Q_x : array_like (n, n), optional
+            Intensity of process noise on the states x (default none).
+        form : {"current", "predictor"}
+            With ``Ts``: the current-estimator gain Lc (default) or the predictor gain Lp.
+
+        Returns
+        -------
+        ObserverGain
+            ``method="kalman"``; with ``Ts``, it carries ``Ts`` and ``form``.
 
         Raises
         ------
@@ -342,6 +368,11 @@ class ESO:
         p = 1, and otherwise the single-output construction on the first output combination
         ``f^T y`` (a unit vector, or the sum of outputs) that keeps (A_bar, f^T C_bar)
         observable, ``L = l f^T``.
+
+        Parameters
+        ----------
+        omega_o : float
+            The observer bandwidth (rad per time unit, > 0): every pole at ``-omega_o``.
 
         Returns
         -------
@@ -424,6 +455,20 @@ class ESO:
         from ``place(..., Ts=)``, ``kalman(..., Ts=)`` or the sampled LMI) is realised as it
         was designed: ``Ts`` and ``method`` may be omitted, or must equal ``L.Ts`` and
         ``L.form``.
+
+        Parameters
+        ----------
+        L : array_like (l, p) or ObserverGain
+            The observer gain, continuous or discrete.
+        Ts : float, optional
+            The sample time (required for a continuous gain).
+        method : {"zoh", "foh"} or {"current", "predictor"}, optional
+            The hold on y of a continuous gain (default ``"zoh"``), or the form of a
+            discrete gain (default its own).
+
+        Returns
+        -------
+        DiscreteObserver
         """
         if isinstance(L, ObserverGain) and L.Ts is not None:
             return _sampled_realisation(self, L, Ts, method)
@@ -433,7 +478,13 @@ class ESO:
 
     def rhs_function(self, L: ArrayLike | ObserverGain) -> ca.Function:
         """CasADi Function ``eso_rhs: (eta_hat, y, u) -> eta_hat_dot`` of (3.17a) for the gain
-        ``L`` (an l x p array or an :class:`ObserverGain`)."""
+        ``L`` (an l x p array or an :class:`ObserverGain`).
+
+        Parameters
+        ----------
+        L : array_like (l, p) or ObserverGain
+            The (continuous-time) observer gain.
+        """
         L_ = check_gain(self, L)
         eta = ca.SX.sym("eta_hat", self.l)
         y = ca.SX.sym("y", self.p)
@@ -446,7 +497,17 @@ class ESO:
 
     def error_matrix(self, L: ArrayLike | ObserverGain) -> np.ndarray:
         """A_bar - L C_bar, the matrix of the estimation error dynamics (3.19), for an (l x p)
-        array or an :class:`ObserverGain`."""
+        array or an :class:`ObserverGain`.
+
+        Parameters
+        ----------
+        L : array_like (l, p) or ObserverGain
+            The observer gain.
+
+        Returns
+        -------
+        ndarray (l, l)
+        """
         return self.A - check_gain(self, L) @ self.C
 
     def __setattr__(self, name: str, value: object) -> None:

@@ -137,7 +137,18 @@ class IntegratorOptions:
                 "disable_internal_warnings": True}
 
     def describe(self, spec: LoopSpec | None = None) -> str:
-        """The method and its tolerance (of the run ``spec`` when given)."""
+        """The method and its tolerance (of the run ``spec`` when given).
+
+        Parameters
+        ----------
+        spec : LoopSpec, optional
+            The run's compiled loop, whose method and substeps (chosen for ``"auto"``) are
+            described; default: the options as given.
+
+        Returns
+        -------
+        str
+        """
         method = self.method if spec is None else spec.method
         if method == "cvodes":
             return f"CVODES (BDF, rtol={self.rtol:g}, atol={self.atol:g})"

@@ -193,6 +193,15 @@ class SimulationResult:
 
         Pass the ``axes`` (three Axes) of a previous call to overlay runs; returns the Figure.
         Signals are in model (deviation) coordinates.
+
+        Parameters
+        ----------
+        axes : sequence of three matplotlib Axes, optional
+            The panels to draw on (z, u, w_hat); default: a new figure.
+        label : str, optional
+            The run's name, prefixed to the legend entries.
+        title : str, optional
+            The title of the top panel.
         """
         if axes is None:
             import matplotlib.pyplot as plt
@@ -675,6 +684,13 @@ def simulate(
         options, an argument of the wrong kind (all :class:`~dobsym.DobsymError`).
     SimulationDiverged
         A state left its bounds or became non-finite, or the integrator failed.
+
+    See Also
+    --------
+    controller : The sampled ESO + DOBC controller that closes the loop.
+    NonlinearPlant : The plant a loop is simulated on.
+    campaign : Many such loops, in parallel, on one compiled loop.
+    SimulationResult : The trajectories and metrics of the run.
     """
 
     t_start = time.perf_counter()

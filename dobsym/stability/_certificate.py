@@ -181,6 +181,13 @@ def stability_certificate(
         Bad margin, deltas, delta_inf, delta_0, objective_0 or alpha_0.
     ArgumentTypeError
         ``loop`` not a :class:`CoupledLoop` or ``bounds`` not a :class:`CouplingBounds`.
+
+    See Also
+    --------
+    coupled_loop : The closed loop (4.6) that is certified.
+    certify_coupling : Whether one solution of (4.8)-(4.9) exists, without optimizing.
+    check_solution : The solver-independent re-check of a solution.
+    max_coupling : The largest coupling level that is certified.
     """
     rho_, eps = check_common(loop, bounds, rho, margin)
     fixed_inf = _fixed_delta("delta_inf", delta_inf)

@@ -151,6 +151,13 @@ def coupled_loop(
     >>> loop = dobsym.coupled_loop(m, -2.0, -1.0, dobsym.ESO(m, 0), [[41.0], [400.0]])
     >>> loop.Phi_c.tolist()
     [[-1.0, 2.0, 1.0], [0.0, -40.0, 1.0], [0.0, -400.0, 0.0]]
+
+    See Also
+    --------
+    stability_certificate : Thm 4.2.1 on the loop.
+    certify_coupling : The certificate for given coupling bounds.
+    max_coupling : The largest coupling the loop is certified for.
+    instability_threshold : The coupling at which the loop loses stability.
     """
     Kx_, Kw_, F, L_ = check_loop_inputs(model, Kx, Kw0, eso, L)
     n, q = model.n, model.q
@@ -173,6 +180,25 @@ def closed_loop(
     """Deprecated name of :func:`coupled_loop` (4.6); kept for one release.
 
     Issues a :class:`DeprecationWarning` and returns ``coupled_loop(model, Kx, Kw0, eso, L)``.
+
+    Parameters
+    ----------
+    model : DisturbedModel
+        The design model (4.1).
+    Kx, Kw0 : array_like
+        The gains of (4.2), m x n and m x q.
+    eso : ESO
+        ``dobsym.ESO(model, 0)``.
+    L : array_like
+        The ESO gain, (n + q) x p.
+
+    Returns
+    -------
+    CoupledLoop
+
+    See Also
+    --------
+    coupled_loop : The name to use.
     """
     warnings.warn(
         "dobsym.closed_loop is deprecated and will be removed in the next release; use "

@@ -142,7 +142,17 @@ class EllipsoidSolution:
     gamma: float = math.nan
 
     def value(self, xi: ArrayLike) -> np.ndarray:
-        """``xi^T shape xi`` (<= 1 inside E_i) for one point (2n + q,) or time-major rows."""
+        """``xi^T shape xi`` (<= 1 inside E_i) for one point (2n + q,) or time-major rows.
+
+        Parameters
+        ----------
+        xi : array_like (2n + q,) or (N, 2n + q)
+            A point [x; e_eta] of the loop state, or one per row.
+
+        Returns
+        -------
+        float or ndarray (N,)
+        """
         try:
             X = np.atleast_2d(np.asarray(xi, dtype=float))
         except (TypeError, ValueError):
@@ -154,7 +164,17 @@ class EllipsoidSolution:
         return v if np.ndim(xi) == 2 else v[0]
 
     def boundary_point(self, direction: ArrayLike) -> np.ndarray:
-        """The point of the boundary of E_i along ``direction`` (a nonzero (2n + q,) vector)."""
+        """The point of the boundary of E_i along ``direction`` (a nonzero (2n + q,) vector).
+
+        Parameters
+        ----------
+        direction : array_like (2n + q,)
+            A finite nonzero direction in the loop state [x; e_eta].
+
+        Returns
+        -------
+        ndarray (2n + q,)
+        """
         N = self.shape.shape[0]
         try:
             d = as_vector("direction", direction, size=N)
@@ -186,6 +206,33 @@ def check_solution(
     ``lambda_min(D_P P D_P) >= margin`` (Jacobi scalings), ``delta > 0``, ``tau > 0``,
     ``gamma_1, gamma_2 >= 0``. (4.9) is certified if ``radius_x <= rho (1 - margin)``.
 
+    Parameters
+    ----------
+    loop : CoupledLoop
+        The closed loop (4.6), from :func:`~dobsym.coupled_loop`.
+    bounds : CouplingBounds
+        The bounds of Assumption 4.1.
+    P : array_like (2n + q, 2n + q)
+        The Lyapunov matrix P_i of (4.8) (symmetrized).
+    delta : float
+        The decay rate delta_i > 0 of (4.7).
+    tau : float
+        The S-procedure multiplier tau_i > 0 of (4.8).
+    gamma_1, gamma_2 : float
+        The gains gamma_1i, gamma_2i >= 0 of (4.7) on ||g_1||^2 and ||g_2||^2.
+    rho : float
+        Radius of the ball B_r of Assumption 4.1 (> 0), for (4.9).
+    margin : float
+        Relative strictness of the eigenvalue tests (>= 0; default 1e-7).
+    status : str
+        The status recorded in the result (default ``"given"``; the searches pass the
+        solver's).
+
+    Returns
+    -------
+    EllipsoidSolution
+        The ellipsoid E_i and the verdicts ``lmi_certified``, ``in_ball`` and ``certified``.
+
     Raises
     ------
     ModelError
@@ -194,6 +241,11 @@ def check_solution(
         margin not finite and >= 0.
     ArgumentTypeError
         ``loop`` not a :class:`CoupledLoop` or ``bounds`` not a :class:`CouplingBounds`.
+
+    See Also
+    --------
+    stability_certificate : The optimized certificate of Thm 4.2.1, re-checked by this.
+    certify_coupling : Searches one solution for given bounds.
     """
     check_loop(loop)
     check_instance("bounds", bounds, CouplingBounds, what="dobsym.CouplingBounds")

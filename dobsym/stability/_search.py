@@ -63,6 +63,27 @@ def certify_coupling(
     re-check); with (4.9), if the grid finds none, the best delta is refined by golden section.
     Solver failures count as "not certified".
 
+    Parameters
+    ----------
+    loop : CoupledLoop
+        The closed loop (4.6), from :func:`~dobsym.coupled_loop`.
+    bounds : CouplingBounds
+        The bounds of Assumption 4.1 at this coupling level.
+    rho : float
+        Radius of the ball B_r of Assumption 4.1 (> 0).
+    ball_condition : bool
+        Require (4.9) as well as (4.8) (default True); False certifies (4.8) alone.
+    deltas : sequence of float, optional
+        The grid of decay rates delta tried (default: a log grid on (0, -2 max Re eig
+        Phi_c)).
+    margin : float
+        Relative strictness eps imposed on the LMIs (default 1e-6); solutions are re-checked
+        with eps / 10.
+
+    Returns
+    -------
+    CouplingCheck
+
     Raises
     ------
     ModelError
@@ -72,6 +93,12 @@ def certify_coupling(
     ArgumentTypeError
         ``loop`` not a :class:`CoupledLoop` (:func:`~dobsym.coupled_loop`) or ``bounds`` not a
         :class:`CouplingBounds`.
+
+    See Also
+    --------
+    max_coupling : Bisects on the coupling level with this test.
+    stability_certificate : The optimized ellipsoids E_0 and E_inf of Thm 4.2.1.
+    check_solution : The re-check every solution passes.
     """
     rho_, eps = check_common(loop, bounds, rho, margin)
     grid = delta_grid(loop, deltas)
@@ -117,6 +144,30 @@ def max_coupling(
     value is the largest level found certified, within ``tol`` of the first uncertified one.
     Use ``certify_coupling(loop, bounds_of(beta_lim), ...)`` for the delta that reaches it.
 
+    Parameters
+    ----------
+    loop : CoupledLoop
+        The closed loop (4.6), from :func:`~dobsym.coupled_loop`.
+    bounds_of : callable
+        ``bounds_of(beta) -> CouplingBounds``, the bounds of Assumption 4.1 at level beta.
+    rho : float
+        Radius of the ball B_r of Assumption 4.1 (> 0).
+    bracket : (float, float)
+        The levels (lo, hi) between which the transition lies: lo certified, hi not.
+    ball_condition : bool
+        Require (4.9) as well as (4.8) at each level (default True).
+    tol : float
+        The width of the final bisection interval (> 0, default 1e-3).
+    deltas : sequence of float, optional
+        The grid of decay rates, as for :func:`certify_coupling`.
+    margin : float
+        Relative strictness of the LMIs, as for :func:`certify_coupling` (default 1e-6).
+
+    Returns
+    -------
+    float
+        The largest level found certified.
+
     Raises
     ------
     OptionError
@@ -126,6 +177,12 @@ def max_coupling(
     ArgumentTypeError
         ``loop`` not a :class:`CoupledLoop`, ``bounds_of`` not callable, or ``bounds_of(beta)``
         not a :class:`CouplingBounds`.
+
+    See Also
+    --------
+    certify_coupling : The test at one level.
+    instability_threshold : Where the true loop loses stability, for comparison.
+    coupled_loop : The closed loop (4.6).
     """
     check_loop(loop)
     lo, hi = _check_bracket(bracket)
@@ -183,6 +240,28 @@ def instability_threshold(
     is refined with Brent's method (a loss of stability shorter than the sampling step could be
     missed).
 
+    Parameters
+    ----------
+    model : DisturbedModel
+        The design model (4.1).
+    Kx, Kw0 : array_like
+        The gains of (4.2), m x n and m x q.
+    eso : ESO
+        ``dobsym.ESO(model, 0)``.
+    L : array_like
+        The ESO gain, (n + q) x p.
+    delta_A : array_like (n, n)
+        The direction of the state coupling: the true plant has A + beta delta_A.
+    bracket : (float, float)
+        The levels (lo, hi) searched: the loop must be stable at lo.
+    samples : int
+        Number of levels sampled on the bracket (>= 2, default 200).
+
+    Returns
+    -------
+    float
+        The smallest level beta with max Re eig >= 0.
+
     Raises
     ------
     OptionError
@@ -192,6 +271,11 @@ def instability_threshold(
         delta_A of the wrong shape (must be n x n), gains of the wrong shape.
     ArgumentTypeError, DesignError
         As for :func:`~dobsym.coupled_loop`.
+
+    See Also
+    --------
+    max_coupling : The largest coupling level certified by Thm 4.2.1.
+    coupled_loop : The closed loop (4.6) with the same arguments.
     """
     Kx_, Kw_, F, L_ = check_loop_inputs(model, Kx, Kw0, eso, L)
     n = model.n

@@ -142,7 +142,19 @@ class DesignSpace:
     # --- numeric: the ordinary dobsym path -----------------------------------------------
 
     def values(self, theta: ArrayLike) -> dict[str, Any]:
-        """gamma, the observer parameters and the K_w scalings of a numeric theta."""
+        """gamma, the observer parameters and the K_w scalings of a numeric theta.
+
+        Parameters
+        ----------
+        theta : array_like (size,)
+            The design parameters, in the order of ``names``.
+
+        Returns
+        -------
+        dict
+            ``gamma`` (float), ``Kw_scale`` (ndarray (r+1,)) and ``observer`` (the observer
+            parameters, zero where not tuned).
+        """
         th = np.asarray(theta, dtype=float).reshape(-1)
         if th.size != self.size:
             raise ModelError(f"theta must have {self.size} entries ({', '.join(self.names)}); "
@@ -158,7 +170,13 @@ class DesignSpace:
 
     def gain(self, theta: ArrayLike) -> ObserverGain | np.ndarray:
         """The ESO gain of theta by the ordinary path (a continuous gain L for the ZOH-sampled
-        continuous ESO, ``form="zoh"``; else a discrete :class:`ObserverGain`)."""
+        continuous ESO, ``form="zoh"``; else a discrete :class:`ObserverGain`).
+
+        Parameters
+        ----------
+        theta : array_like (size,)
+            The design parameters, in the order of ``names``.
+        """
         obs = self.values(theta)["observer"]
         if self.observer_kind == "kalman":
             D = np.diag(np.exp(0.5 * obs))
@@ -176,7 +194,17 @@ class DesignSpace:
                             method="given", Ts=self.Ts, form=self.form)
 
     def gains(self, theta: ArrayLike) -> np.ndarray:
-        """K = [Kx, s_0 K_w,0, ..., s_r K_w,r] of theta by :func:`dobsym.dobc` (sampled)."""
+        """K = [Kx, s_0 K_w,0, ..., s_r K_w,r] of theta by :func:`dobsym.dobc` (sampled).
+
+        Parameters
+        ----------
+        theta : array_like (size,)
+            The design parameters, in the order of ``names``.
+
+        Returns
+        -------
+        ndarray (m, l)
+        """
         v = self.values(theta)
         d = dobc(self.model, v["gamma"], self.R, r=self.r, Ts=self.Ts)
         q = self.model.q
@@ -185,7 +213,15 @@ class DesignSpace:
 
     def controller(self, theta: ArrayLike, *, certify: bool = True) -> Controller:
         """The controller of theta built by the ordinary numeric path (``certify``: the sampled
-        loop of the design model is checked, DesignError if unstable)."""
+        loop of the design model is checked, DesignError if unstable).
+
+        Parameters
+        ----------
+        theta : array_like (size,)
+            The design parameters, in the order of ``names``.
+        certify : bool
+            Certify the sampled loop of the design model (default True).
+        """
         return controller(self.gains(theta), self.eso, self.gain(theta), Ts=self.Ts,
                           u_min=self.u_min, u_max=self.u_max, certify=certify)
 
@@ -193,7 +229,14 @@ class DesignSpace:
 
     def matrices(self, theta: Any) -> dict[str, Any]:
         """MX matrices of the controller step for the MX ``theta``: ``Phi``, ``Gamma_u``,
-        ``Gamma_1``, ``Gamma_2`` (the discrete ESO's causal step) and ``K``."""
+        ``Gamma_1``, ``Gamma_2`` (the discrete ESO's causal step) and ``K``.
+
+        Parameters
+        ----------
+        theta : casadi.MX (size,)
+            The design parameters as a symbol (or an MX expression), in the order of
+            ``names``.
+        """
         parts = self._parts(theta)
         K = self._gain_mx(parts["gamma"], parts["Kw"])
         L = self._observer_mx(parts["observer"])
@@ -310,7 +353,14 @@ class DesignSpace:
 
     def loop_matrix(self, mats: Mapping[str, Any]) -> Any:
         """The sampled loop of the design model on [x; zeta; u_prev] (MX; as
-        :meth:`dobsym.SampledController.sampled_loop` for a plant without delay)."""
+        :meth:`dobsym.SampledController.sampled_loop` for a plant without delay).
+
+        Parameters
+        ----------
+        mats : mapping of str to casadi.MX
+            The controller matrices of :meth:`matrices`: ``Phi``, ``Gamma_u``, ``Gamma_1``,
+            ``Gamma_2`` and ``K``.
+        """
         model = self.model
         Ad, Bd = (ca.DM(a) for a in _zoh_plant(model, self.Ts))
         Cy = ca.DM(model.Cy)
@@ -429,6 +479,13 @@ def design_space(
     ...                          observer={"Q_w": [[1.0]], "R_v": [[1e-2]]})
     >>> sp.names
     ('log_gamma', 'log_q[0]', 'Kw_scale[0]')
+
+    See Also
+    --------
+    tune : Minimizes an objective over the space.
+    tuning_problem : The batch of closed loops the objective is evaluated on.
+    dobc : The DOBC design at each point (``Ts=``: sampled-data).
+    ESO : The observer gains (``kalman``, ``place``) the space scales.
     """
     check_instance("model", model, DisturbedModel)
     r_ = check_int("r", r, minimum=0)

@@ -1,4 +1,4 @@
-"""Differentiable tuning of the sampled ESO + DOBC design (issue 16): :func:`tune`.
+"""Differentiable tuning of the sampled ESO + DOBC design: :func:`tune`.
 
 The design parameters theta (:func:`dobsym.design_space`: gamma through the DARE of the
 sampled-data DOBC, the Kalman ESO's noise ratios through the filter DARE or the blocks of a
@@ -74,19 +74,46 @@ class TuningObjective:
 
     @classmethod
     def cost(cls, gamma: float, R: ArrayLike | None = None) -> TuningObjective:
-        """The cost (2.9) with weights ``gamma``, ``R`` (identity by default)."""
+        """The cost (2.9) with weights ``gamma``, ``R`` (identity by default).
+
+        Parameters
+        ----------
+        gamma : float
+            The control weight gamma > 0 of the cost (fixed while the design's gamma is
+            tuned).
+        R : array_like (m, m), optional
+            The control weighting matrix (identity by default).
+        """
         Rm = None if R is None else np.atleast_2d(np.asarray(R, dtype=float))
         return cls(kind="cost", gamma=check_positive("gamma", gamma), R=Rm)
 
     @classmethod
     def rms(cls, signal: str, index: int) -> TuningObjective:
-        """The RMS of entry ``index`` of ``signal`` (``"z"`` or ``"u"``)."""
+        """The RMS of entry ``index`` of ``signal`` (``"z"`` or ``"u"``).
+
+        Parameters
+        ----------
+        signal : {"z", "u"}
+            The controlled output z or the applied input u.
+        index : int
+            The entry of the signal.
+        """
         check_choice("signal", signal, ("z", "u"))
         return cls(kind="rms", signal=signal, index=check_int("index", index))
 
     @classmethod
     def peak(cls, signal: str, index: int, *, tau: float) -> TuningObjective:
-        """The smoothed peak of |entry ``index`` of ``signal``| (temperature ``tau``)."""
+        """The smoothed peak of |entry ``index`` of ``signal``| (temperature ``tau``).
+
+        Parameters
+        ----------
+        signal : {"z", "u"}
+            The controlled output z or the applied input u.
+        index : int
+            The entry of the signal.
+        tau : float
+            The temperature of the log-sum-exp (> 0, in the units of the signal).
+        """
         check_choice("signal", signal, ("z", "u"))
         return cls(kind="peak", signal=signal, index=check_int("index", index),
                    tau=check_positive("tau", tau))
@@ -99,7 +126,21 @@ class TuningObjective:
         ``z[index]`` (a deviation: ``G = offset + z``), plus ``penalty`` times the mean of
         ``(width softplus((hypo - G) / width))^2``: a steep, smooth penalty below ``hypo``
         (54 mg/dl, level-2 hypoglycaemia). The exact metric (:meth:`exact`) is the index
-        itself and ``hypo_readings`` counts the samples below ``hypo``."""
+        itself and ``hypo_readings`` counts the samples below ``hypo``.
+
+        Parameters
+        ----------
+        index : int
+            The entry of z that is the glucose deviation (default 0).
+        offset : float
+            The glucose at z = 0 (mg/dl, > 0): G = offset + z.
+        hypo : float
+            The threshold of the penalty (mg/dl; default 54).
+        penalty : float
+            The weight of the penalty below ``hypo`` (>= 0; default 100).
+        width : float
+            The width of the softplus (mg/dl, > 0; default 1).
+        """
         return cls(kind="risk", signal="z", index=check_int("index", index),
                    tau=check_positive("width", width),
                    offset=check_positive("offset", offset), hypo=check_positive("hypo", hypo),
@@ -114,7 +155,17 @@ class TuningObjective:
 
     def exact(self, result: Any) -> dict[str, float]:
         """The exact metric of a :class:`~dobsym.SimulationResult` (for the risk index, with
-        ``hypo_readings``: the samples below ``hypo``); others read ``result.metrics``."""
+        ``hypo_readings``: the samples below ``hypo``); others read ``result.metrics``.
+
+        Parameters
+        ----------
+        result : SimulationResult
+            A finished run.
+
+        Returns
+        -------
+        dict of str to float
+        """
         if self.kind != "risk":
             return {self.metric: float(result.metrics[self.metric])}
         G = self.offset + np.asarray(result.z)[:, self.index]
@@ -124,7 +175,15 @@ class TuningObjective:
 
     def per_run(self, nz: int, m: int) -> Any:
         """``(quads, samples, horizon) -> J`` (MX) for the loop's layouts: quads rows
-        int z_i^2 (nz), int u_j^2 (m), int u'Ru, int u_j (m); samples rows z (nz), u (m)."""
+        int z_i^2 (nz), int u_j^2 (m), int u'Ru, int u_j (m); samples rows z (nz), u (m).
+
+        Parameters
+        ----------
+        nz : int
+            The size of the controlled output z.
+        m : int
+            The number of inputs.
+        """
         size = nz if self.signal == "z" else m
         if self.kind != "cost" and not self.index < size:
             raise ModelError(f"index must be below {size} (the size of {self.signal}); got "
@@ -309,15 +368,38 @@ class TuningProblem:
         self._grad: ca.Function | None = None
 
     def value(self, theta: ArrayLike) -> float:
-        """The mean objective over the scenarios at ``theta``."""
+        """The mean objective over the scenarios at ``theta``.
+
+        Parameters
+        ----------
+        theta : array_like (space.size,)
+            The design parameters, in the order of ``space.names`` (finite).
+        """
         return float(self._value(self._theta(theta))[0])
 
     def radius_bound(self, theta: ArrayLike) -> float:
-        """``||M^k||_F^(1/k)`` at ``theta`` (an upper bound of the spectral radius)."""
+        """``||M^k||_F^(1/k)`` at ``theta`` (an upper bound of the spectral radius).
+
+        Parameters
+        ----------
+        theta : array_like (space.size,)
+            The design parameters, in the order of ``space.names`` (finite).
+        """
         return math.exp(float(self._value(self._theta(theta))[1]))
 
     def gradient(self, theta: ArrayLike) -> tuple[float, np.ndarray]:
-        """The objective and its gradient (reverse-mode AD) at ``theta``."""
+        """The objective and its gradient (reverse-mode AD) at ``theta``.
+
+        Parameters
+        ----------
+        theta : array_like (space.size,)
+            The design parameters, in the order of ``space.names`` (finite).
+
+        Returns
+        -------
+        value : float
+        gradient : ndarray (space.size,)
+        """
         if self._grad is None:
             self._grad = ca.Function("tune_gradient", [self.theta],
                                      [self.J, ca.gradient(self.J, self.theta)], ["theta"],
@@ -328,7 +410,15 @@ class TuningProblem:
     def trajectory(self, theta: ArrayLike, i: int) -> dict[str, np.ndarray]:
         """Scenario ``i`` at ``theta``: ``s`` the loop states after each period (rows:
         periods; columns x, zeta, u_prev), ``quad`` the period integrals, ``sample`` z and
-        the applied u at each instant."""
+        the applied u at each instant.
+
+        Parameters
+        ----------
+        theta : array_like (space.size,)
+            The design parameters, in the order of ``space.names`` (finite).
+        i : int
+            The scenario, 0 <= i < len(scenarios).
+        """
         i = check_int("i", i)
         if not i < len(self.loop.runs):
             raise ModelError(f"i must be below {len(self.loop.runs)} (the scenarios); got {i}")
@@ -358,6 +448,38 @@ def tuning_problem(
     **simulate_kw: Any,
 ) -> TuningProblem:
     """The training objective of :func:`dobsym.tune` (parameters as there), differentiable.
+
+    Parameters
+    ----------
+    space : DesignSpace
+        From :func:`dobsym.design_space`.
+    plant : NonlinearPlant or CaseStudy
+        As for :func:`dobsym.simulate` (no input delay).
+    scenarios : sequence of mappings
+        One mapping of :func:`dobsym.simulate` keywords per run (see :func:`tune`).
+    objective : TuningObjective
+        What is minimized per scenario, then averaged.
+    t_final : float
+        The horizon of every run.
+    substeps : int
+        RK4 steps per period (>= 1, default 2).
+    smooth : float
+        The smooth clamp's width (>= 0; default 0, the exact clamp).
+    power : int
+        k = 2^power in the certificate bound (>= 1, default 14).
+    **simulate_kw
+        Keywords shared by all scenarios (``exogenous``, ``bounds``, ...).
+
+    Returns
+    -------
+    TuningProblem
+
+    See Also
+    --------
+    tune : Minimizes the problem's objective.
+    design_space : The parameters theta.
+    TuningObjective : The objectives per scenario.
+    simulate : The closed loop each scenario is.
 
     Examples
     --------
@@ -521,6 +643,10 @@ def tune(
         when it has more points): the baseline of a grid search.
     max_iter : int
         IPOPT iterations.
+    grid_points : int
+        ``solver="grid"``: the number of evaluations (default 20).
+    seed : int
+        ``solver="grid"``: the seed of the random subset of the tensor grid (default 0).
     substeps, smooth : int, float
         RK4 steps per period; the smooth clamp's width (0: the exact clamp; see
         :mod:`dobsym._tuning_loop`).
@@ -545,6 +671,13 @@ def tune(
         The tuned design fails the ordinary path's certificate.
     SolverError
         IPOPT failed.
+
+    See Also
+    --------
+    design_space : The parameters that are tuned.
+    tuning_problem : The differentiable training objective.
+    campaign : Evaluates the designs on the scenarios.
+    dobc : The DOBC design the tuning starts from.
     """
     t_start = time.perf_counter()
     _check_tune_args(space, objective, solver, max_radius, max_iter)
