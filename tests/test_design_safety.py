@@ -22,8 +22,8 @@ import pytest
 
 import dobsym
 import dobsym.job._job as job
-from dobsym import design_schema
 from dobsym.cli import example_files, main
+from dobsym.job import _schema as design_schema
 from dobsym.job._io import MARKER
 
 ROOT = Path(__file__).resolve().parents[1]
