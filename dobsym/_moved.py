@@ -76,8 +76,9 @@ class _Forward(types.ModuleType):
 class _Loader(importlib.abc.Loader):
     def create_module(self, spec: importlib.machinery.ModuleSpec) -> types.ModuleType:
         old = spec.name[len(_PREFIX):]
-        module = _Forward(spec.name, f"Moved to {MOVED[old][1]} (deprecated path).")
-        module._target = importlib.import_module(MOVED[old][0])
+        target = importlib.import_module(MOVED[old][0])
+        module = _Forward(spec.name, target.__doc__)
+        module._target = target
         if hasattr(module._target, "__all__"):
             module.__all__ = list(module._target.__all__)  # type: ignore[attr-defined]
         return module

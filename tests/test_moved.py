@@ -28,7 +28,8 @@ for old, target_name in moved.items():
     target = importlib.import_module(target_name)
     names = list(getattr(target, "__all__", []))
     out[old] = {
-        "same": all(getattr(module, n) is getattr(target, n) for n in names),
+        "same": all(getattr(module, n) is getattr(target, n) for n in names)
+                and module.__doc__ == target.__doc__,
         "names": len(names),
         "warnings": [[w.category.__name__, str(w.message), w.filename] for w in caught
                      if "moved to" in str(w.message)],
